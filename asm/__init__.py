@@ -1,0 +1,1 @@
+"""asm: see its issue; this package is not built yet."""

@@ -1,0 +1,1 @@
+"""estimation: see its issue; this package is not built yet."""

@@ -1,0 +1,1 @@
+"""scenarios: see its issue; this package is not built yet."""

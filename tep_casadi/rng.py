@@ -1,0 +1,45 @@
+"""The kernel's random generator (tesub7_), reproduced bit for bit.
+
+``g <- d_mod(g * 9228907, 2^32)`` in IEEE double arithmetic. The product exceeds 2^53
+for about a quarter of the states, so it rounds; the sequence is therefore *not* the
+exact integer LCG and has no jump-ahead: it has to be stepped, with the same double
+operations, in the same order as the kernel. ``d_mod`` (x - y * floor(x / y)) is exact
+here because y is a power of two.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+
+from tep_casadi.constants import RNG_MODULUS, RNG_MULTIPLIER
+
+_INV_MODULUS = 1.0 / RNG_MODULUS  # exact: a power of two
+
+
+def next_state(g: float) -> float:
+    """One generator step on a Python float (used for the sparse disturbance events)."""
+    x = g * RNG_MULTIPLIER
+    return x - RNG_MODULUS * math.floor(x * _INV_MODULUS)
+
+
+def uniform_signed(g: float) -> tuple[float, float]:
+    """tesub7_ with i < 0: the next state and a draw in [-1, 1)."""
+    g = next_state(g)
+    return g, g * 2.0 / RNG_MODULUS - 1.0
+
+
+def symbolic_next_state(g):
+    """One generator step as a CasADi expression, for compiled measurement noise."""
+    x = g * RNG_MULTIPLIER
+    return x - RNG_MODULUS * ca.floor(x * _INV_MODULUS)
+
+
+def symbolic_gaussian(g, std):
+    """tesub6_: sum of twelve uniforms in [0, 1) minus 6, times ``std``. Returns (g', x)."""
+    total = 0.0
+    for _ in range(12):
+        g = symbolic_next_state(g)
+        total = total + g / RNG_MODULUS
+    return g, (total - 6.0) * std
