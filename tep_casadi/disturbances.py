@@ -165,7 +165,7 @@ class DisturbanceRealization:
             for group in (_GROUP_SPLINE, _GROUP_PULSE):
                 due = [p for p in group if t_call >= tnext[p]]
                 if timed:
-                    due.sort(key=lambda p: tnext[p])  # stable, as the kernel's insertion sort
+                    due = _kernel_sort(due, tnext)
                 for p in due:
                     g = self._renew(p, g, coef, tlast, tnext, idv[WALKS[p].idv - 1], group is _GROUP_PULSE)
                     segs[p].tlast.append(tlast[p])
@@ -223,6 +223,24 @@ class DisturbanceRealization:
     def renewal_times_h(self, process: int) -> Iterable[float]:
         """Knot times of one process (1-based), for inspection and tests."""
         return tuple(self._tlast[process - 1])
+
+
+def _kernel_sort(due: list[int], tnext: list[float]) -> list[int]:
+    """The kernel's insertion sort of the due processes, literally.
+
+    tefunc compares ``tnext[j - 1]`` - the process *numbered* j-1, not the process at
+    position j-1 of the list - with the key. That is a slip in the source, but it fixes
+    the order of the generator draws, so it is reproduced as written.
+    """
+    order = list(due)
+    for i in range(1, len(order)):
+        key = order[i]
+        j = i
+        while j > 0 and tnext[j - 1] > tnext[key]:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = key
+    return order
 
 
 def _call_time(j: int) -> float:

@@ -89,7 +89,7 @@ class PlantSimulator:
         w0 = self.disturbances.signals(np.array([0]))[0, 0]
         y0, held, sample, clock, trip, true0 = (np.array(v).ravel() for v in _compiled_initial(self.msflag)(x0, w0))
         self.state = PlantState(
-            step=0, x=x0, vcv=x0[38:50].copy(), rng=float(noise_seed), an_held=held, an_sample=sample,
+            step=0, x=x0, vcv=x0[tags.VALVE_STATES].copy(), rng=float(noise_seed), an_held=held, an_sample=sample,
             an_clock=clock, trip=Trip(int(trip[0])), trip_step=0 if trip[0] else None, y=y0, true=true0,
         )
 

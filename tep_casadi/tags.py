@@ -315,3 +315,7 @@ GAS_ANALYZER = tuple(t.name for t in XMEAS if t.unit == "mol%" and t.name.starts
 PRODUCT_ANALYZER = tuple(t.name for t in XMEAS if t.unit == "mol%" and t.name.startswith("product_"))  # 0.25 h
 ANALYZED = GAS_ANALYZER + PRODUCT_ANALYZER
 CONTINUOUS = tuple(t.name for t in XMEAS if t.name not in ANALYZED)
+
+# The valve-position states, in XMV order (states 39-50)
+VALVE_STATES = slice(STATES.index(f"valve_{XMV.tags[0].name}"), STATES.index(f"valve_{XMV.tags[-1].name}") + 1)
+assert tuple(STATES.names[VALVE_STATES]) == tuple(f"valve_{n}" for n in XMV.names)

@@ -1,0 +1,240 @@
+"""``tep-asm`` command line: plant simulation and benchmark.
+
+Bad input gets one line naming the argument and exit code 2; a run that goes
+non-finite stops with the time and the first non-finite state, exit code 3, and writes
+nothing. Output files are written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tep_casadi import tags
+from tep_casadi.disturbances import STEP_H, IdvEvent, IdvSchedule
+from tep_casadi.msflag import DEFAULT_MSFLAG, MSFlagError, parse_msflag
+from tep_casadi.simulator import NonFiniteStateError, PlantSimulator
+
+EXIT_BAD_INPUT = 2
+EXIT_NON_FINITE = 3
+
+
+class BadInput(Exception):
+    """A command-line value that cannot be used; the message names the argument."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+# --- argument parsing --------------------------------------------------------------------
+def parse_idv(text: str) -> IdvEvent:
+    """``K[:MAG][@T]``: channel K at magnitude MAG (default 1) from T hours (default 0)."""
+    body, _, onset = text.partition("@")
+    channel, _, magnitude = body.partition(":")
+    try:
+        k = int(channel)
+    except ValueError:
+        raise BadInput(f"argument --idv: {text!r}: channel must be an integer 1..{len(tags.IDV)}") from None
+    if not 1 <= k <= len(tags.IDV):
+        raise BadInput(f"argument --idv: unknown IDV channel {k} (valid 1..{len(tags.IDV)})")
+    try:
+        mag = float(magnitude) if magnitude else 1.0
+        t = float(onset) if onset else 0.0
+    except ValueError:
+        raise BadInput(f"argument --idv: {text!r} is not K[:MAG][@T]") from None
+    if not 0.0 <= mag <= 1.0:
+        raise BadInput(f"argument --idv: IDV({k}) magnitude {mag:g} is outside [0, 1]")
+    if not (math.isfinite(t) and t >= 0.0):
+        raise BadInput(f"argument --idv: IDV({k}) onset {t:g} h must be a non-negative number of hours")
+    return IdvEvent(k, mag, t)
+
+
+def steps_of(hours: float, name: str) -> int:
+    """A duration as a whole number of 1.8-s steps, or BadInput naming ``name``."""
+    if not (math.isfinite(hours) and hours > 0.0):
+        raise BadInput(f"argument {name}: {hours:g} h must be positive")
+    n = hours / STEP_H
+    if abs(n - round(n)) > 1e-6 * max(1.0, n):
+        raise BadInput(f"argument {name}: {hours:g} h is not a multiple of the 1.8 s step ({STEP_H} h)")
+    return int(round(n))
+
+
+def parse_seed(text: str) -> float:
+    try:
+        seed = int(text)
+    except ValueError:
+        raise BadInput(f"argument --seed: {text!r} is not an integer") from None
+    if not 1 <= seed < 2**32:
+        raise BadInput(f"argument --seed: {seed} must be in 1..{2**32 - 1}")
+    return float(seed)
+
+
+def check_writable(path: Path, name: str) -> None:
+    parent = path.resolve().parent
+    if path.is_dir():
+        raise BadInput(f"argument {name}: {path} is a directory")
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise BadInput(f"argument {name}: cannot write {path} (folder missing or not writable)")
+
+
+def load_initial_state(path: Path) -> np.ndarray:
+    """JSON object of state tag names to values; unnamed states keep the base case."""
+    from tep_casadi.constants import INITIAL_STATE
+
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise BadInput(f"argument --initial-state: cannot read {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise BadInput("argument --initial-state: expected a JSON object of state names to numbers")
+    x0 = np.array(INITIAL_STATE)
+    for name, value in data.items():
+        try:
+            i = tags.STATES.index(name)
+        except KeyError:
+            raise BadInput(f"argument --initial-state: unknown state {name!r}") from None
+        if not isinstance(value, (int, float)):
+            raise BadInput(f"argument --initial-state: {name} must be a number")
+        x0[i] = float(value)
+    return x0
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file in the same folder."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.resolve().parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+# --- simulate ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SimulationSummary:
+    seed: int
+    msflag: int
+    controller: str
+    shutdown: bool
+    shutdown_reason: str | None
+    shutdown_time_h: float | None
+    hours_simulated: float
+    wall_s: float
+    rows: int
+    out: str | None
+
+
+def run_simulate(args: argparse.Namespace) -> SimulationSummary:
+    events = tuple(parse_idv(text) for text in args.idv)
+    try:
+        msflag = parse_msflag(args.msflag)
+    except MSFlagError as exc:
+        raise BadInput(f"argument --msflag: {exc}") from None
+    n_steps = steps_of(args.hours, "--hours")
+    sample = steps_of(args.sample_h, "--sample-h")
+    seed = parse_seed(args.seed)
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        check_writable(out, "--out")
+    x0 = load_initial_state(Path(args.initial_state)) if args.initial_state else None
+
+    t0 = time.perf_counter()
+    sim = PlantSimulator(IdvSchedule(events, msflag), horizon_h=n_steps * STEP_H, noise_seed=seed, x0=x0)
+    xmv = sim.state.x[tags.VALVE_STATES].copy()  # open loop: XMVs held at the base case
+    rows = [(0.0, sim.state.y, xmv)]
+    result = sim.advance(xmv, n_steps)
+    keep = (result.steps % sample == 0) | (result.steps == result.steps[-1])
+    rows += [(step * STEP_H, y, xmv) for step, y in zip(result.steps[keep], result.y[keep])]
+    wall = time.perf_counter() - t0
+
+    if out is not None:
+        buf = io.StringIO()
+        writer = csv.writer(buf)
+        writer.writerow(["time_h"] + [f"xmeas_{i + 1}" for i in range(len(tags.XMEAS))]
+                        + [f"xmv_{i + 1}" for i in range(len(tags.XMV))])
+        for t, y, u in rows:
+            writer.writerow([f"{t:.4f}"] + [repr(float(v)) for v in y] + [repr(float(v)) for v in u])
+        write_atomic(out, buf.getvalue())
+    trip = sim.state.trip
+    return SimulationSummary(
+        seed=int(seed), msflag=int(msflag), controller=args.controller,
+        shutdown=trip.reason is not None, shutdown_reason=trip.reason,
+        shutdown_time_h=None if sim.state.trip_step is None else round(sim.state.trip_step * STEP_H, 6),
+        hours_simulated=round(sim.state.time_h, 6), wall_s=round(wall, 4), rows=len(rows),
+        out=str(out) if out else None,
+    )
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    summary = run_simulate(args)
+    if args.json:
+        print(json.dumps(summary.__dict__))
+    else:
+        state = (f"shut down ({summary.shutdown_reason}) at {summary.shutdown_time_h} h"
+                 if summary.shutdown else "no shutdown")
+        print(f"simulated {summary.hours_simulated} h in {summary.wall_s} s: {state}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from tep_casadi.bench import run_benchmark
+
+    report = run_benchmark(hours=args.hours)
+    print(json.dumps(report, indent=None if args.json else 2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="tep-asm", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sim = sub.add_parser("simulate", help="simulate the plant and write a CSV of XMEAS and XMV")
+    sim.add_argument("--controller", choices=["open"], default="open",
+                     help="open: XMVs held at the base case")
+    sim.add_argument("--idv", action="append", default=[], metavar="K[:MAG][@T]",
+                     help="disturbance channel K at magnitude MAG (default 1) from T hours (default 0); repeatable")
+    sim.add_argument("--hours", type=float, default=2.0, help="simulated time, h")
+    sim.add_argument("--seed", default="1431655765", help="measurement-noise seed (integer)")
+    sim.add_argument("--msflag", type=int, default=int(DEFAULT_MSFLAG),
+                     help=f"kernel option flags (default {int(DEFAULT_MSFLAG)}: bits 5, 6, 7)")
+    sim.add_argument("--sample-h", type=float, default=0.01, help="CSV sample interval, h (multiple of 1.8 s)")
+    sim.add_argument("--out", help="CSV file to write")
+    sim.add_argument("--initial-state", help="JSON object of state tag names to values (default: base case)")
+    sim.add_argument("--json", action="store_true", help="print the summary as JSON")
+    sim.set_defaults(func=_cmd_simulate)
+    bench = sub.add_parser("bench", help="measure the compiled step and a 2-h run (and tep-studio if installed)")
+    bench.add_argument("--hours", type=float, default=2.0, help="simulated time of the timed run, h")
+    bench.add_argument("--json", action="store_true", help="compact JSON")
+    bench.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except BadInput as exc:
+        print(f"tep-asm {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except NonFiniteStateError as exc:
+        print(f"tep-asm {args.command}: error: {exc}; nothing was written", file=sys.stderr)
+        return EXIT_NON_FINITE
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
