@@ -20,6 +20,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 # -ffp-contract=off: no fused multiply-add, so results match the reference kernel's
 # rounding; -msse4.1 on x86-64 makes floor() (the noise generator) one instruction.
@@ -88,3 +89,29 @@ def compile_function(function: ca.Function) -> ca.Function:
                 return function
             os.replace(partial, target)
     return ca.external(function.name(), str(target))
+
+
+class BufferedFunction:
+    """Evaluate a CasADi function on persistent NumPy buffers, without DM conversion.
+
+    Each input and output of shape (n, m) is held as a C-ordered (m, n) array - CasADi
+    stores column-major - so a per-step matrix input or output has one row per step.
+    Outputs are overwritten by the next call; copy what must outlive it. One instance
+    per owner: the buffers are that owner's state.
+    """
+
+    def __init__(self, function: ca.Function) -> None:
+        self.function = function
+        self._buffer, self._eval = function.buffer()
+        self._in = [np.zeros((function.size2_in(i), function.size1_in(i))) for i in range(function.n_in())]
+        self._out = [np.zeros((function.size2_out(i), function.size1_out(i))) for i in range(function.n_out())]
+        for i, a in enumerate(self._in):
+            self._buffer.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._out):
+            self._buffer.set_res(i, memoryview(a))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for dst, src in zip(self._in, args, strict=True):
+            dst[...] = src
+        self._eval()
+        return self._out

@@ -141,6 +141,11 @@ class DisturbanceRealization:
         self._segments = self._generate()
         self._tlast = [np.array(s.tlast) for s in self._segments]
         self._coef = [np.array(s.coef) for s in self._segments]
+        # a process whose channel stays off keeps its mean exactly (tesub5_ with idv = 0)
+        self._constant = [
+            float(c[0, 0]) if np.all(c[:, 1:] == 0.0) and np.all(c[:, 0] == c[0, 0]) else None
+            for c in self._coef
+        ]
 
     # -- generation ------------------------------------------------------------------
     def _generate(self) -> list[_Segments]:
@@ -206,6 +211,9 @@ class DisturbanceRealization:
         times_h = np.asarray(times_h, dtype=np.float64)
         out = np.empty(times_h.shape + (len(WALKS),))
         for p in range(len(WALKS)):
+            if self._constant[p] is not None:
+                out[..., p] = self._constant[p]
+                continue
             i = np.searchsorted(self._tlast[p], times_h, side="right") - 1
             h = times_h - self._tlast[p][i]
             a, b, c, d = (self._coef[p][i, j] for j in range(4))
@@ -244,9 +252,10 @@ def _kernel_sort(due: list[int], tnext: list[float]) -> list[int]:
 
 
 def _call_time(j: int) -> float:
-    """The j-th evaluation time: even j are step starts, odd j the half steps."""
-    k = j // 2
-    return float(stage_times_h(k)[1]) if j % 2 else float(stage_times_h(k)[0])
+    """The j-th evaluation time: even j are step starts, odd j the half steps (the same
+    double operations as ``stage_times_h``)."""
+    t0 = float(j // 2) * STEP_H
+    return t0 + 0.5 * STEP_H if j % 2 else t0
 
 
 def nominal_signals(n_steps: int) -> np.ndarray:

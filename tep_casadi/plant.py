@@ -159,49 +159,65 @@ def build(msflag: MSFlag) -> PlantFunctions:
     g = ca.if_else(ok, g_c, g)
     y_cont = [ca.if_else(ok, yc, y_clean[i]) for yc, i in zip(y_cont, _CONTINUOUS_IDX)]
 
-    # "Analyzer Outputs": show the value sampled one period ago, plus noise; resample
-    gas_due = t_next >= clock[0]
-    prod_due = t_next >= clock[1]
-    g_gas = g
-    gas_out = []
-    for j, i in enumerate(_GAS_IDX):
-        g_gas, v = rng.symbolic_gaussian(g_gas, std[i])
-        gas_out.append(sample[j] + v)
-    if extra:
-        for i in range(_N_ADD_ANALYZED):
-            g_gas, _ = rng.symbolic_gaussian(g_gas, std_add[_N_ADD_CONTINUOUS + i])
-    g = ca.if_else(gas_due, g_gas, g)
-    g_prod = g
-    prod_out = []
-    for j, i in enumerate(_PRODUCT_IDX):
-        g_prod, v = rng.symbolic_gaussian(g_prod, std[i])
-        prod_out.append(sample[N_GAS + j] + v)
-    g = ca.if_else(prod_due, g_prod, g)
+    tripped_new = ca.if_else(code > 0, 1.0, tripped)
+    continuous = ca.Function(
+        "tep_step_continuous",
+        [x, vcv_prev, g_in, tripped, xmv, band, first, w0, wh, w1],
+        [x_new, vcv_now, g, tripped_new, ca.vertcat(*y_cont), y_clean, code, true_new],
+    )
 
-    held_new = ca.vertcat(
-        *[ca.if_else(gas_due, gas_out[j], held[j]) for j in range(N_GAS)],
-        *[ca.if_else(prod_due, prod_out[j], held[N_GAS + j]) for j in range(N_PRODUCT)],
-    )
-    sample_new = ca.vertcat(
-        *[ca.if_else(gas_due, y_clean[i], sample[j]) for j, i in enumerate(_GAS_IDX)],
-        *[ca.if_else(prod_due, y_clean[i], sample[N_GAS + j]) for j, i in enumerate(_PRODUCT_IDX)],
-    )
-    clock_new = ca.vertcat(
-        ca.if_else(gas_due, clock[0] + k.GAS_ANALYZER_PERIOD_H, clock[0]),
-        ca.if_else(prod_due, clock[1] + k.PRODUCT_ANALYZER_PERIOD_H, clock[1]),
+    # "Analyzer Outputs": at a sample, show the value sampled one period ago plus noise
+    # and take a new sample. Drawn only when due (a branch in the generated code: the
+    # nineteen analyzer draws cost as much as the rest of the noise).
+    def analyzer(idx: tuple[int, ...], offset: int, extra_draws: int, name: str) -> ca.Function:
+        gs = ca.SX.sym("g")
+        samp = ca.SX.sym("sample", len(idx))
+        gg, noisy = gs, []
+        for j, i in enumerate(idx):
+            gg, v = rng.symbolic_gaussian(gg, std[i])
+            noisy.append(samp[j] + v)
+        for i in range(extra_draws):
+            gg, _ = rng.symbolic_gaussian(gg, std_add[offset + i])
+        draw = ca.Function(f"{name}_draw", [gs, samp], [gg, ca.vertcat(*noisy)])
+        skip = ca.Function(f"{name}_skip", [gs, samp], [gs, samp])
+        return ca.Function.conditional(name, [skip], draw)
+
+    gas = analyzer(_GAS_IDX, _N_ADD_CONTINUOUS, _N_ADD_ANALYZED if extra else 0, "tep_gas_analyzer")
+    product = analyzer(_PRODUCT_IDX, 0, 0, "tep_product_analyzer")
+
+    mx = {n: ca.MX.sym(n, *s.shape) for n, s in (
+        ("x", x), ("vcv", vcv_prev), ("rng", g_in), ("an_held", held), ("an_sample", sample),
+        ("an_clock", clock), ("tripped", tripped), ("xmv", xmv), ("band", band), ("first", first),
+        ("w0", w0), ("wh", wh), ("w1", w1), ("t_next", t_next))}
+    c = continuous(mx["x"], mx["vcv"], mx["rng"], mx["tripped"], mx["xmv"], mx["band"], mx["first"],
+                   mx["w0"], mx["wh"], mx["w1"])
+    x_m, vcv_m, g_m, tripped_m, ycont_m, yclean_m, code_m, true_m = c
+    gas_due = mx["t_next"] >= mx["an_clock"][0]
+    prod_due = mx["t_next"] >= mx["an_clock"][1]
+    held_m, sample_m = mx["an_held"], mx["an_sample"]
+    g_m, gas_shown = gas(gas_due, g_m, sample_m[:N_GAS])
+    g_m, prod_shown = product(prod_due, g_m, sample_m[N_GAS:])
+    gas_new = ca.vertcat(*[yclean_m[i] for i in _GAS_IDX])
+    prod_new = ca.vertcat(*[yclean_m[i] for i in _PRODUCT_IDX])
+    held_next = ca.vertcat(ca.if_else(gas_due, gas_shown, held_m[:N_GAS]),
+                           ca.if_else(prod_due, prod_shown, held_m[N_GAS:]))
+    sample_next = ca.vertcat(ca.if_else(gas_due, gas_new, sample_m[:N_GAS]),
+                             ca.if_else(prod_due, prod_new, sample_m[N_GAS:]))
+    clock_next = ca.vertcat(
+        mx["an_clock"][0] + ca.if_else(gas_due, k.GAS_ANALYZER_PERIOD_H, 0.0),
+        mx["an_clock"][1] + ca.if_else(prod_due, k.PRODUCT_ANALYZER_PERIOD_H, 0.0),
     )
     y = [None] * NY
-    for yc, i in zip(y_cont, _CONTINUOUS_IDX):
-        y[i] = yc
+    for j, i in enumerate(_CONTINUOUS_IDX):
+        y[i] = ycont_m[j]
     for j, i in enumerate(_GAS_IDX + _PRODUCT_IDX):
-        y[i] = held_new[j]
-    tripped_new = ca.if_else(code > 0, 1.0, tripped)
+        y[i] = held_next[j]
+    in_names = list(mx)
     step = ca.Function(
         "tep_step",
-        [x, vcv_prev, g_in, held, sample, clock, tripped, xmv, band, first, w0, wh, w1, t_next],
-        [x_new, vcv_now, g, held_new, sample_new, clock_new, tripped_new, ca.vertcat(*y), code, true_new],
-        ["x", "vcv", "rng", "an_held", "an_sample", "an_clock", "tripped",
-         "xmv", "band", "first", "w0", "wh", "w1", "t_next"],
+        [mx[n] for n in in_names],
+        [x_m, vcv_m, g_m, held_next, sample_next, clock_next, tripped_m, ca.vertcat(*y), code_m, true_m],
+        in_names,
         ["x_next", "vcv_next", "rng_next", "an_held_next", "an_sample_next", "an_clock_next", "tripped_next",
          "y", "trip", "true"],
     )
@@ -217,10 +233,22 @@ def build(msflag: MSFlag) -> PlantFunctions:
     return PlantFunctions(msflag=msflag, rhs=rhs, outputs=outputs, rk4=rk4, step=step, initial=initial)
 
 
+N_CARRIED = 7  # x, vcv, rng, an_held, an_sample, an_clock, tripped
+
+
 def chunk(functions: PlantFunctions, n_steps: int) -> ca.Function:
     """``n_steps`` discrete steps as one function (a loop in the generated C).
 
-    Accumulated: x, vcv, rng, an_held, an_sample, an_clock, tripped. Per step (columns):
-    xmv, band, first, w0, wh, w1, t_next. Outputs per step: y, trip, true.
+    Carried (in and out, final values only): x, vcv, rng, an_held, an_sample, an_clock,
+    tripped. Per step (one column each): xmv, band, first, w0, wh, w1, t_next; out: y,
+    trip, true.
     """
-    return functions.step.mapaccum(f"tep_chunk{n_steps}", n_steps, 7)
+    step = functions.step
+    loop = step.mapaccum(f"tep_loop{n_steps}", n_steps, N_CARRIED)
+    ins = [ca.MX.sym(step.name_in(i), step.size1_in(i), step.size2_in(i) * (1 if i < N_CARRIED else n_steps))
+           for i in range(step.n_in())]
+    outs = loop(*ins)
+    final = [o[:, -1] for o in outs[:N_CARRIED]]
+    return ca.Function(f"tep_chunk{n_steps}", ins, final + list(outs[N_CARRIED:]),
+                       [step.name_in(i) for i in range(step.n_in())],
+                       [step.name_out(i) for i in range(step.n_out())])

@@ -1,10 +1,10 @@
 """The kernel's random generator (tesub7_), reproduced bit for bit.
 
-``g <- d_mod(g * 9228907, 2^32)`` in IEEE double arithmetic. The product exceeds 2^53
-for about a quarter of the states, so it rounds; the sequence is therefore *not* the
-exact integer LCG and has no jump-ahead: it has to be stepped, with the same double
-operations, in the same order as the kernel. ``d_mod`` (x - y * floor(x / y)) is exact
-here because y is a power of two.
+``g <- d_mod(g * 9228907, 2^32)`` in IEEE double arithmetic. From an odd seed (the
+kernel's default is odd) the product exceeds 2^53 and rounds, so the first steps differ
+from the exact integer recurrence; the port therefore repeats the double operations in
+the kernel's order. ``d_mod`` (x - y * floor(x / y)) is exact here because y is a power
+of two.
 """
 
 from __future__ import annotations

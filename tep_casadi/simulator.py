@@ -15,7 +15,7 @@ import numpy as np
 
 from tep_casadi import constants as k
 from tep_casadi import tags
-from tep_casadi.codegen import compile_function
+from tep_casadi.codegen import BufferedFunction, compile_function
 from tep_casadi.disturbances import STEP_H, DisturbanceRealization, IdvSchedule, stage_times_h
 from tep_casadi.msflag import DEFAULT_MSFLAG, MSFlag
 from tep_casadi.plant import NT, NU, NY, PlantFunctions, Trip, build, chunk
@@ -118,24 +118,24 @@ class PlantSimulator:
         return band
 
     def _exogenous(self, step: int, n: int) -> tuple:
-        """Disturbance signals, stiction bands, first-call flags and step end times for
-        steps step..step+n-1, laid out as the compiled loop's columns."""
+        """Disturbance signals at the three stage times, stiction bands, first-call flags
+        and step end times for steps step..step+n-1, one row per step."""
         block = getattr(self, "_block", None)
         if block is None or not block[0] <= step or step + n > block[1]:
-            start = step
-            steps = np.arange(start, start + max(_BLOCK_STEPS, n))
+            steps = np.arange(step, step + max(_BLOCK_STEPS, n))
             w = self.disturbances.signals(steps)
-            block = (
-                start, start + steps.size,
-                np.ascontiguousarray(w.transpose(1, 2, 0)),  # (stage, signal, step)
-                np.ascontiguousarray(self.stiction_band(steps).T),
-                (steps == 0).astype(np.float64)[None, :],
-                stage_times_h(steps)[:, 2][None, :],
-            )
+            block = (step, step + steps.size, np.ascontiguousarray(w[:, 0]), np.ascontiguousarray(w[:, 1]),
+                     np.ascontiguousarray(w[:, 2]), self.stiction_band(steps),
+                     (steps == 0).astype(np.float64)[:, None], stage_times_h(steps)[:, 2:3])
             self._block = block
         a, b = step - block[0], step - block[0] + n
-        w = block[2][:, :, a:b]
-        return (w[0], w[1], w[2]), block[3][:, a:b], block[4][:, a:b], block[5][:, a:b]
+        return tuple(arr[a:b] for arr in block[2:])
+
+    def _loop(self, n: int) -> BufferedFunction:
+        loops = self.__dict__.setdefault("_loops", {})
+        if n not in loops:
+            loops[n] = BufferedFunction(_compiled(self.msflag, n))
+        return loops[n]
 
     def advance(self, xmv: np.ndarray, n_steps: int) -> AdvanceResult:
         """Hold ``xmv`` (12,) or follow it per step ((n_steps, 12)) for ``n_steps`` steps.
@@ -147,29 +147,27 @@ class PlantSimulator:
         ys, trues, done = [], [], 0
         while done < n_steps and s.trip is Trip.NONE:
             n = next(c for c in CHUNK_SIZES if c <= n_steps - done)
-            (w0, wh, w1), band, first, t_next = self._exogenous(s.step, n)
-            out = _compiled(self.msflag, n)(
+            w0, wh, w1, band, first, t_next = self._exogenous(s.step, n)
+            x, vcv, g, held, sample, clock, _tr, y, code, true = self._loop(n)(
                 s.x, s.vcv, s.rng, s.an_held, s.an_sample, s.an_clock, 0.0,
-                xmv[done:done + n].T, band, first, w0, wh, w1, t_next,
+                xmv[done:done + n], band, first, w0, wh, w1, t_next,
             )
-            # mapaccum returns every iterate of the accumulated values: keep column take-1
-            x, vcv, g, held, sample, clock, _tr, y, code, true = (np.array(v) for v in out)
-            code = code.ravel()
-            y, true = y.T, true.T
             if not np.all(np.isfinite(x)):
                 raise NonFiniteStateError(self._non_finite_message(s, xmv[done:done + n]))
+            code = code[:, 0]
             trip_at = np.flatnonzero(code > 0)
             take = n if trip_at.size == 0 else int(trip_at[0]) + 1
-            ys.append(y[:take])
-            trues.append(true[:take])
+            ys.append(y[:take].copy())
+            trues.append(true[:take].copy())
             trip = Trip(int(code[take - 1]))
-            last = take - 1
+            # carried values are the loop's final ones; after a trip the kernel freezes x
+            # (so x is the trip-step state), and the noise and analyzer memories that ran
+            # on are never used again: a tripped plant is not stepped further
             s = PlantState(
-                step=s.step + take,
-                x=x[:, last].copy(), vcv=vcv[:, last].copy(), rng=float(g[0, last]), an_held=held[:, last].copy(),
-                an_sample=sample[:, last].copy(), an_clock=clock[:, last].copy(),
+                step=s.step + take, x=x[0].copy(), vcv=vcv[0].copy(), rng=float(g[0, 0]),
+                an_held=held[0].copy(), an_sample=sample[0].copy(), an_clock=clock[0].copy(),
                 trip=trip, trip_step=(s.step + take) if trip is not Trip.NONE else None,
-                y=y[take - 1], true=true[take - 1],
+                y=ys[-1][-1], true=trues[-1][-1],
             )
             done += take
         self.state = s

@@ -1,0 +1,117 @@
+"""``tep-asm bench``: what a simulated hour costs, measured in one process.
+
+Reported: one right-hand-side evaluation (compiled, timed inside a C loop), one
+discrete plant step (RK4's four evaluations plus the output evaluation, noise and
+analyzers), an open-loop run of the requested simulated time through the public
+simulator, and - when tep-studio is importable - tep-studio's own run of the same
+simulated time at its default settings (RK4, 0.01 h calls). Compilation is excluded
+(it is cached on disk); each figure is the best of a few repeats.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from tep_casadi import constants as k
+from tep_casadi import tags
+from tep_casadi.codegen import BufferedFunction, compile_function
+from tep_casadi.disturbances import STEP_H, IdvSchedule
+from tep_casadi.linearize import base_point
+from tep_casadi.msflag import DEFAULT_MSFLAG
+from tep_casadi.plant import build
+from tep_casadi.simulator import CHUNK_SIZES, PlantSimulator, _compiled
+
+RK4_EVALUATIONS_PER_STEP = 4
+_CHAIN = 2000
+_UNROLL = 20
+
+
+def _best(fn, repeats: int = 5) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def rhs_evaluation_s() -> float:
+    """One compiled RHS evaluation: a dependent chain of evaluations, unrolled in one
+    symbolic function (so no per-call overhead is counted) and looped in C."""
+    f = build(DEFAULT_MSFLAG).rhs
+    x = ca.SX.sym("x", len(tags.STATES))
+    u = ca.SX.sym("u", len(tags.XMV))
+    w = ca.SX.sym("w", len(tags.DISTURBANCE_SIGNALS))
+    z = x
+    for _ in range(_UNROLL):
+        z = z + 1e-12 * f(z, u, w)
+    link = ca.Function("bench_rhs_link", [x, u, w], [z], ["x", "u", "w"], ["x_next"])
+    chain = BufferedFunction(compile_function(link.mapaccum("bench_rhs_chain", _CHAIN // _UNROLL, 1)))
+    x0, u0, w0 = base_point()
+    chain(x0, u0, w0)
+    return _best(lambda: chain(x0, u0, w0)) / _CHAIN
+
+
+def step_s() -> float:
+    """One discrete plant step inside the largest compiled loop (no Python in between)."""
+    n = CHUNK_SIZES[0]
+    sim = PlantSimulator(IdvSchedule(), horizon_h=n * STEP_H)
+    s = sim.state
+    w0, wh, w1, band, first, t_next = sim._exogenous(0, n)
+    xmv = np.tile(s.x[tags.VALVE_STATES], (n, 1))
+    f = BufferedFunction(_compiled(sim.msflag, n))
+    args = (s.x, s.vcv, s.rng, s.an_held, s.an_sample, s.an_clock, 0.0, xmv, band, first, w0, wh, w1, t_next)
+    f(*args)
+    return _best(lambda: f(*args)) / n
+
+
+def open_loop_run_s(hours: float) -> float:
+    n = int(round(hours / STEP_H))
+    xmv = np.array(k.INITIAL_STATE)[tags.VALVE_STATES]
+    PlantSimulator(IdvSchedule(), horizon_h=hours).advance(xmv, min(n, 400))  # load compiled code
+
+    def run():
+        PlantSimulator(IdvSchedule(), horizon_h=hours).advance(xmv, n)
+
+    return _best(run, 3)
+
+
+def tep_studio_run_s(hours: float) -> float | None:
+    try:
+        from tep_studio.simulation.core import TennesseeEastmanProcess
+    except ImportError:
+        return None
+
+    def run():
+        plant = TennesseeEastmanProcess(ms_flag=int(DEFAULT_MSFLAG))
+        plant.reset(seed=k.DEFAULT_SEED)
+        u = plant.state[tags.VALVE_STATES].copy()
+        for _ in range(int(round(hours / 0.01))):
+            plant.advance(u, control_interval=0.01)
+
+    return _best(run, 3)
+
+
+def run_benchmark(hours: float = 2.0) -> dict[str, float | int | None]:
+    steps = int(round(hours / STEP_H))
+    t_rhs = rhs_evaluation_s()
+    t_step = step_s()
+    t_run = open_loop_run_s(hours)
+    t_ts = tep_studio_run_s(hours)
+    n_rhs = RK4_EVALUATIONS_PER_STEP * steps
+    return {
+        "simulated_hours": hours,
+        "steps": steps,
+        "rhs_evaluation_us": round(t_rhs * 1e6, 3),
+        "step_us": round(t_step * 1e6, 3),
+        "run_s": round(t_run, 5),
+        "run_us_per_step": round(t_run / steps * 1e6, 3),
+        "rhs_evaluations": n_rhs,
+        "run_over_rhs_bound": round(t_run / (n_rhs * t_rhs), 3),
+        "tep_studio_run_s": None if t_ts is None else round(t_ts, 5),
+        "speedup_vs_tep_studio": None if t_ts is None else round(t_ts / t_run, 3),
+        "hours_per_wall_second": round(hours / t_run, 1),
+    }

@@ -1,0 +1,83 @@
+"""The ``tep-asm simulate`` contract and its bad-input behaviour."""
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from tep_casadi.cli import main
+
+CONTRACT = ["--controller", "open", "--idv", "6", "--idv", "8:0.5@1.0", "--hours", "2", "--seed", "7",
+            "--sample-h", "0.01", "--json"]
+
+
+def test_console_script_contract(tmp_path):
+    exe = shutil.which("tep-asm")
+    cmd = [exe] if exe else [sys.executable, "-m", "tep_casadi.cli"]
+    out = tmp_path / "run.csv"
+    proc = subprocess.run(cmd + ["simulate", *CONTRACT, "--out", str(out)], capture_output=True, text=True, check=True)
+    summary = json.loads(proc.stdout)
+    for key in ("seed", "msflag", "shutdown", "shutdown_reason", "shutdown_time_h", "hours_simulated", "wall_s"):
+        assert key in summary
+    assert summary["seed"] == 7 and summary["msflag"] == 224
+    assert summary["shutdown"] is True and summary["shutdown_reason"] == "reactor_pressure_high"
+    rows = list(csv.reader(out.open()))
+    header = rows[0]
+    assert header[:42] == ["time_h"] + [f"xmeas_{i}" for i in range(1, 42)]
+    assert header[42:54] == [f"xmv_{i}" for i in range(1, 13)]
+    times = [float(r[0]) for r in rows[1:]]
+    assert times[0] == 0.0 and times[1] == pytest.approx(0.01)
+    assert times[-1] == pytest.approx(summary["shutdown_time_h"])
+    assert all(len(r) == len(header) for r in rows)
+
+
+def test_full_run_without_trip(tmp_path, capsys):
+    out = tmp_path / "r.csv"
+    assert main(["simulate", "--hours", "0.5", "--sample-h", "0.05", "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["shutdown"] is False and s["shutdown_reason"] is None and s["shutdown_time_h"] is None
+    assert s["hours_simulated"] == pytest.approx(0.5)
+    assert len(list(csv.reader(out.open()))) == 1 + 11
+
+
+@pytest.mark.parametrize(
+    "args, names",
+    [
+        (["--idv", "29"], "--idv"),
+        (["--idv", "x"], "--idv"),
+        (["--idv", "3:1.5"], "--idv"),
+        (["--idv", "3:-0.2"], "--idv"),
+        (["--idv", "3@-1"], "--idv"),
+        (["--hours", "0"], "--hours"),
+        (["--hours", "-2"], "--hours"),
+        (["--sample-h", "0.0003"], "--sample-h"),
+        (["--sample-h", "0.0107"], "--sample-h"),
+        (["--out", "/nonexistent-folder/run.csv"], "--out"),
+        (["--seed", "0"], "--seed"),
+        (["--msflag", "0"], "--msflag"),
+        (["--controller", "mpc"], "--controller"),
+    ],
+)
+def test_bad_input_one_line_exit_2(args, names, capsys):
+    with pytest.raises(SystemExit) as exc:
+        code = main(["simulate", *args])
+        raise SystemExit(code)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and names in err[0], err
+
+
+def test_non_finite_run_writes_nothing(tmp_path, capsys):
+    state = tmp_path / "x0.json"
+    state.write_text(json.dumps({"reactor_internal_energy": float("nan")}))
+    out = tmp_path / "run.csv"
+    out.write_text("previous contents\n")
+    code = main(["simulate", "--hours", "0.1", "--initial-state", str(state), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 3 and len(err) == 1
+    assert "non-finite" in err[0] and "t = 0.0005 h" in err[0] and "X(" in err[0]
+    assert out.read_text() == "previous contents\n"
+    assert {p.name for p in tmp_path.iterdir()} == {"x0.json", "run.csv"}  # no stray temporary file
