@@ -148,11 +148,11 @@ class PlantSimulator:
         while done < n_steps and s.trip is Trip.NONE:
             n = next(c for c in CHUNK_SIZES if c <= n_steps - done)
             w0, wh, w1, band, first, t_next = self._exogenous(s.step, n)
-            x, vcv, g, held, sample, clock, _tr, y, code, true = self._loop(n)(
+            x_out, vcv, g, held, sample, clock, _tr, y, code, true = self._loop(n)(
                 s.x, s.vcv, s.rng, s.an_held, s.an_sample, s.an_clock, 0.0,
                 xmv[done:done + n], band, first, w0, wh, w1, t_next,
             )
-            if not np.all(np.isfinite(x)):
+            if not np.all(np.isfinite(x_out)):
                 raise NonFiniteStateError(self._non_finite_message(s, xmv[done:done + n]))
             code = code[:, 0]
             trip_at = np.flatnonzero(code > 0)
@@ -164,7 +164,7 @@ class PlantSimulator:
             # (so x is the trip-step state), and the noise and analyzer memories that ran
             # on are never used again: a tripped plant is not stepped further
             s = PlantState(
-                step=s.step + take, x=x[0].copy(), vcv=vcv[0].copy(), rng=float(g[0, 0]),
+                step=s.step + take, x=x_out[0].copy(), vcv=vcv[0].copy(), rng=float(g[0, 0]),
                 an_held=held[0].copy(), an_sample=sample[0].copy(), an_clock=clock[0].copy(),
                 trip=trip, trip_step=(s.step + take) if trip is not Trip.NONE else None,
                 y=ys[-1][-1], true=trues[-1][-1],
