@@ -41,7 +41,7 @@ def _best(fn, repeats: int = 5) -> float:
 def rhs_evaluation_s() -> float:
     """One compiled RHS evaluation: a dependent chain of evaluations, unrolled in one
     symbolic function (so no per-call overhead is counted) and looped in C."""
-    f = build(DEFAULT_MSFLAG).rhs
+    f = build().rhs
     x = ca.SX.sym("x", len(tags.STATES))
     u = ca.SX.sym("u", len(tags.XMV))
     w = ca.SX.sym("w", len(tags.DISTURBANCE_SIGNALS))
@@ -60,10 +60,9 @@ def step_s() -> float:
     n = CHUNK_SIZES[0]
     sim = PlantSimulator(IdvSchedule(), horizon_h=n * STEP_H)
     s = sim.state
-    w0, wh, w1, band, first, t_next = sim._exogenous(0, n)
     xmv = np.tile(s.x[tags.VALVE_STATES], (n, 1))
-    f = BufferedFunction(_compiled(sim.msflag, n))
-    args = (s.x, s.vcv, s.rng, s.an_held, s.an_sample, s.an_clock, 0.0, xmv, band, first, w0, wh, w1, t_next)
+    f = BufferedFunction(_compiled(n))
+    args = (s.x, s.vcv, s.an_held, s.an_sample, 0.0, xmv, *sim._exogenous(0, n))
     f(*args)
     return _best(lambda: f(*args)) / n
 

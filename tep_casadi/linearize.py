@@ -16,16 +16,15 @@ import numpy as np
 from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
-from tep_casadi.msflag import DEFAULT_MSFLAG, MSFlag
 from tep_casadi.plant import build
 
 VALVES = tags.VALVE_STATES
 
 
-@lru_cache(maxsize=None)
-def jacobian_functions(msflag: MSFlag = DEFAULT_MSFLAG) -> dict[str, ca.Function]:
+@lru_cache(maxsize=1)
+def jacobian_functions() -> dict[str, ca.Function]:
     """CasADi Jacobian functions (named inputs/outputs) of the model's pieces."""
-    f = build(msflag)
+    f = build()
     return {
         "rhs": f.rhs.factory("tep_rhs_jac", ["x", "vcv", "w"], ["xdot", "jac:xdot:x", "jac:xdot:vcv", "jac:xdot:w"]),
         "outputs": f.outputs.factory("tep_outputs_jac", ["x", "w"], ["xmeas", "jac:xmeas:x", "jac:xmeas:w", "jac:true:x"]),
@@ -70,23 +69,21 @@ def base_point() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return x, x[VALVES].copy(), np.array(tags.DISTURBANCE_SIGNALS.base_vector())
 
 
-def linearize(x: np.ndarray | None = None, u: np.ndarray | None = None, w: np.ndarray | None = None,
-              msflag: MSFlag = DEFAULT_MSFLAG) -> Linearization:
+def linearize(x: np.ndarray | None = None, u: np.ndarray | None = None, w: np.ndarray | None = None) -> Linearization:
     """Continuous-time linearization of the plant about (x, u, w) (default: base case)."""
     bx, bu, bw = base_point()
     x = bx if x is None else np.asarray(x, float)
     u = bu if u is None else np.asarray(u, float)
     w = bw if w is None else np.asarray(w, float)
-    jac = jacobian_functions(msflag)
+    jac = jacobian_functions()
     xdot, A, B, E = (np.array(v) for v in jac["rhs"](x, u, w))
     y, C, F, _ = (np.array(v) for v in jac["outputs"](x, w))
     return Linearization(x=x, u=u, w=w, xdot=xdot.ravel(), y=y.ravel(), A=A, B=B, E=E, C=C, F=F)
 
 
-def step_jacobian(x: np.ndarray, u: np.ndarray, w0: np.ndarray, wh: np.ndarray, w1: np.ndarray,
-                  msflag: MSFlag = DEFAULT_MSFLAG) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def step_jacobian(x: np.ndarray, u: np.ndarray, w0: np.ndarray, wh: np.ndarray, w1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One RK4 step of ``STEP_H`` and its exact Jacobians: (x_next, dx/dx, dx/du)."""
-    x_next, ax, au = (np.array(v) for v in jacobian_functions(msflag)["rk4"](x, u, w0, wh, w1))
+    x_next, ax, au = (np.array(v) for v in jacobian_functions()["rk4"](x, u, w0, wh, w1))
     return x_next.ravel(), ax, au
 
 

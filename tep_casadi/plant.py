@@ -8,7 +8,9 @@ dead times, and the interlocks on the true state). Functions have named inputs a
 outputs and are built once per configuration.
 
 The discrete step advances t_k -> t_(k+1) and reports the measurement at t_(k+1), which
-is when the kernel's output call sees the new state.
+is when the kernel's output call sees the new state. Everything that does not depend on
+the plant state - disturbance signals, measurement noise, analyzer sample instants - is
+an input, generated outside (disturbances.py, noise.py, analyzers.py).
 """
 
 from __future__ import annotations
@@ -20,10 +22,8 @@ from functools import lru_cache
 import casadi as ca
 
 from tep_casadi import constants as k
-from tep_casadi import equations, rng, tags
-from tep_casadi.constants import f32
+from tep_casadi import equations, tags
 from tep_casadi.disturbances import STEP_H
-from tep_casadi.msflag import MSFlag
 
 NX = len(tags.STATES)
 NU = len(tags.XMV)
@@ -37,8 +37,6 @@ N_ANALYZED = N_GAS + N_PRODUCT
 _CONTINUOUS_IDX = tuple(tags.XMEAS.index(n) for n in tags.CONTINUOUS)
 _GAS_IDX = tuple(tags.XMEAS.index(n) for n in tags.GAS_ANALYZER)
 _PRODUCT_IDX = tuple(tags.XMEAS.index(n) for n in tags.PRODUCT_ANALYZER)
-_N_ADD_CONTINUOUS = 8  # xmeasadd 1-8 (MSFlag bit 0)
-_N_ADD_ANALYZED = 24  # xmeasadd 9-32, drawn with the gas analyzer (MSFlag bit 0)
 
 
 class Trip(IntEnum):
@@ -86,23 +84,17 @@ def _trip_code(true_out):
 class PlantFunctions:
     """The compiled-ready CasADi functions of one model configuration."""
 
-    msflag: MSFlag
     rhs: ca.Function  # (x, vcv, w) -> (xdot)
     outputs: ca.Function  # (x, w) -> (xmeas, true)
     rk4: ca.Function  # (x, vcv, w0, wh, w1) -> (x_next)
     step: ca.Function  # discrete plant step, see build()
-    initial: ca.Function  # (x, w) -> (y, an_held, an_sample, an_clock, trip)
+    initial: ca.Function  # (x, w) -> (y, an_held, an_sample, trip, true)
 
 
-def _noise_std(msflag: MSFlag) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    if msflag & MSFlag.NO_MEASUREMENT_NOISE:  # teinit: amplitudes 0, draws still made
-        return (0.0,) * NY, (0.0,) * len(k.ADDITIONAL_NOISE_STD)
-    return k.XMEAS_NOISE_STD, k.ADDITIONAL_NOISE_STD
-
-
-@lru_cache(maxsize=None)
-def build(msflag: MSFlag) -> PlantFunctions:
-    """Build the plant functions for ``msflag`` (memoized: they are pure)."""
+@lru_cache(maxsize=1)
+def build() -> PlantFunctions:
+    """Build the plant functions (memoized: they are pure and the same for every
+    option flag; the flags act on the exogenous inputs)."""
     x = ca.SX.sym("x", NX)
     vcv = ca.SX.sym("vcv", NU)
     w = ca.SX.sym("w", NW)
@@ -124,16 +116,20 @@ def build(msflag: MSFlag) -> PlantFunctions:
     rk4 = ca.Function("tep_rk4", [x, vcv, w0, wh, w1], [x_next], ["x", "vcv", "w0", "wh", "w1"], ["x_next"])
 
     # --- Discrete plant step -------------------------------------------------------------
-    vcv_prev = ca.SX.sym("vcv_prev", NU)
-    g_in = ca.SX.sym("rng")
+    vcv_prev = ca.SX.sym("vcv", NU)
     held = ca.SX.sym("an_held", N_ANALYZED)
     sample = ca.SX.sym("an_sample", N_ANALYZED)
-    clock = ca.SX.sym("an_clock", 2)  # next gas and product sample times (tgas, tprod)
     tripped = ca.SX.sym("tripped")
     xmv = ca.SX.sym("xmv", NU)
     band = ca.SX.sym("band", NU)  # stiction dead band vst * ivst, %
     first = ca.SX.sym("first")  # 1 at t = 0: the kernel then sets vcv = xmv
-    t_next = ca.SX.sym("t_next")
+    gas_due = ca.SX.sym("gas_due")
+    prod_due = ca.SX.sym("product_due")
+    v_cont = ca.SX.sym("v_continuous", len(_CONTINUOUS_IDX))
+    v_gas = ca.SX.sym("v_gas", N_GAS)
+    v_gas_trip = ca.SX.sym("v_gas_if_tripped", N_GAS)
+    v_prod = ca.SX.sym("v_product", N_PRODUCT)
+    v_prod_trip = ca.SX.sym("v_product_if_tripped", N_PRODUCT)
 
     # Sticky valves and limits (tefunc, end of "Calculation of State Derivative")
     move = ca.logic_or(first > 0.5, ca.fabs(vcv_prev - xmv) > band)
@@ -142,106 +138,54 @@ def build(msflag: MSFlag) -> PlantFunctions:
 
     y_clean, true_new = outputs(x_new, w1)
     code = _trip_code(true_new)
-    std, std_add = _noise_std(msflag)
-    extra = bool(msflag & MSFlag.ADDITIONAL_MEASUREMENTS)
-
-    # "Adding of Measurement Noise": continuous values, only while no interlock is active
-    g = g_in
-    g_c = g
-    y_cont = []
-    for i in _CONTINUOUS_IDX:
-        g_c, v = rng.symbolic_gaussian(g_c, std[i])
-        y_cont.append(y_clean[i] + v)
-    if extra:
-        for i in range(_N_ADD_CONTINUOUS):
-            g_c, _ = rng.symbolic_gaussian(g_c, std_add[i])
     ok = code == 0
-    g = ca.if_else(ok, g_c, g)
-    y_cont = [ca.if_else(ok, yc, y_clean[i]) for yc, i in zip(y_cont, _CONTINUOUS_IDX)]
-
-    tripped_new = ca.if_else(code > 0, 1.0, tripped)
-    continuous = ca.Function(
-        "tep_step_continuous",
-        [x, vcv_prev, g_in, tripped, xmv, band, first, w0, wh, w1],
-        [x_new, vcv_now, g, tripped_new, ca.vertcat(*y_cont), y_clean, code, true_new],
-    )
-
-    # "Analyzer Outputs": at a sample, show the value sampled one period ago plus noise
-    # and take a new sample. Drawn only when due (a branch in the generated code: the
-    # nineteen analyzer draws cost as much as the rest of the noise).
-    def analyzer(idx: tuple[int, ...], offset: int, extra_draws: int, name: str) -> ca.Function:
-        gs = ca.SX.sym("g")
-        samp = ca.SX.sym("sample", len(idx))
-        gg, noisy = gs, []
-        for j, i in enumerate(idx):
-            gg, v = rng.symbolic_gaussian(gg, std[i])
-            noisy.append(samp[j] + v)
-        for i in range(extra_draws):
-            gg, _ = rng.symbolic_gaussian(gg, std_add[offset + i])
-        draw = ca.Function(f"{name}_draw", [gs, samp], [gg, ca.vertcat(*noisy)])
-        skip = ca.Function(f"{name}_skip", [gs, samp], [gs, samp])
-        return ca.Function.conditional(name, [skip], draw)
-
-    gas = analyzer(_GAS_IDX, _N_ADD_CONTINUOUS, _N_ADD_ANALYZED if extra else 0, "tep_gas_analyzer")
-    product = analyzer(_PRODUCT_IDX, 0, 0, "tep_product_analyzer")
-
-    mx = {n: ca.MX.sym(n, *s.shape) for n, s in (
-        ("x", x), ("vcv", vcv_prev), ("rng", g_in), ("an_held", held), ("an_sample", sample),
-        ("an_clock", clock), ("tripped", tripped), ("xmv", xmv), ("band", band), ("first", first),
-        ("w0", w0), ("wh", wh), ("w1", w1), ("t_next", t_next))}
-    c = continuous(mx["x"], mx["vcv"], mx["rng"], mx["tripped"], mx["xmv"], mx["band"], mx["first"],
-                   mx["w0"], mx["wh"], mx["w1"])
-    x_m, vcv_m, g_m, tripped_m, ycont_m, yclean_m, code_m, true_m = c
-    gas_due = mx["t_next"] >= mx["an_clock"][0]
-    prod_due = mx["t_next"] >= mx["an_clock"][1]
-    held_m, sample_m = mx["an_held"], mx["an_sample"]
-    g_m, gas_shown = gas(gas_due, g_m, sample_m[:N_GAS])
-    g_m, prod_shown = product(prod_due, g_m, sample_m[N_GAS:])
-    gas_new = ca.vertcat(*[yclean_m[i] for i in _GAS_IDX])
-    prod_new = ca.vertcat(*[yclean_m[i] for i in _PRODUCT_IDX])
-    held_next = ca.vertcat(ca.if_else(gas_due, gas_shown, held_m[:N_GAS]),
-                           ca.if_else(prod_due, prod_shown, held_m[N_GAS:]))
-    sample_next = ca.vertcat(ca.if_else(gas_due, gas_new, sample_m[:N_GAS]),
-                             ca.if_else(prod_due, prod_new, sample_m[N_GAS:]))
-    clock_next = ca.vertcat(
-        mx["an_clock"][0] + ca.if_else(gas_due, k.GAS_ANALYZER_PERIOD_H, 0.0),
-        mx["an_clock"][1] + ca.if_else(prod_due, k.PRODUCT_ANALYZER_PERIOD_H, 0.0),
-    )
+    # "Adding of Measurement Noise": continuous values, only while no interlock is active
     y = [None] * NY
     for j, i in enumerate(_CONTINUOUS_IDX):
-        y[i] = ycont_m[j]
+        y[i] = y_clean[i] + ca.if_else(ok, v_cont[j], 0.0)
+    # "Analyzer Outputs": at a sample, show the value sampled one period ago plus noise,
+    # and take a new sample; otherwise hold
+    gas_noise = ca.if_else(ok, v_gas, v_gas_trip)
+    prod_noise = ca.if_else(ok, v_prod, v_prod_trip)
+    held_next, sample_next = [], []
     for j, i in enumerate(_GAS_IDX + _PRODUCT_IDX):
-        y[i] = held_next[j]
-    in_names = list(mx)
+        due, noise = (gas_due, gas_noise[j]) if j < N_GAS else (prod_due, prod_noise[j - N_GAS])
+        held_next.append(ca.if_else(due > 0.5, sample[j] + noise, held[j]))
+        sample_next.append(ca.if_else(due > 0.5, y_clean[i], sample[j]))
+        y[i] = held_next[-1]
+    tripped_next = ca.if_else(code > 0, 1.0, tripped)
     step = ca.Function(
         "tep_step",
-        [mx[n] for n in in_names],
-        [x_m, vcv_m, g_m, held_next, sample_next, clock_next, tripped_m, ca.vertcat(*y), code_m, true_m],
-        in_names,
-        ["x_next", "vcv_next", "rng_next", "an_held_next", "an_sample_next", "an_clock_next", "tripped_next",
-         "y", "trip", "true"],
+        [x, vcv_prev, held, sample, tripped, xmv, band, first, w0, wh, w1,
+         gas_due, prod_due, v_cont, v_gas, v_gas_trip, v_prod, v_prod_trip],
+        [x_new, vcv_now, ca.vertcat(*held_next), ca.vertcat(*sample_next), tripped_next,
+         ca.vertcat(*y), code, true_new],
+        ["x", "vcv", "an_held", "an_sample", "tripped", "xmv", "band", "first", "w0", "wh", "w1",
+         "gas_due", "product_due", "v_continuous", "v_gas", "v_gas_if_tripped", "v_product", "v_product_if_tripped"],
+        ["x_next", "vcv_next", "an_held_next", "an_sample_next", "tripped_next", "y", "trip", "true"],
     )
 
-    # --- The output call at t = 0: analyzers primed, no noise (tefunc, time == 0) -------
+    # --- The output call at t = 0: analyzers primed with the current values, no noise
+    # (tefunc, time == 0)
     y0, true0 = outputs(x, w)
     an0 = ca.vertcat(*[y0[i] for i in _GAS_IDX + _PRODUCT_IDX])
     initial = ca.Function(
-        "tep_initial", [x, w],
-        [y0, an0, an0, ca.vertcat(f32(0.1), f32(0.25)), _trip_code(true0), true0],
-        ["x", "w"], ["y", "an_held", "an_sample", "an_clock", "trip", "true"],
+        "tep_initial", [x, w], [y0, an0, an0, _trip_code(true0), true0],
+        ["x", "w"], ["y", "an_held", "an_sample", "trip", "true"],
     )
-    return PlantFunctions(msflag=msflag, rhs=rhs, outputs=outputs, rk4=rk4, step=step, initial=initial)
+    return PlantFunctions(rhs=rhs, outputs=outputs, rk4=rk4, step=step, initial=initial)
 
 
-N_CARRIED = 7  # x, vcv, rng, an_held, an_sample, an_clock, tripped
+N_CARRIED = 5  # x, vcv, an_held, an_sample, tripped
 
 
 def chunk(functions: PlantFunctions, n_steps: int) -> ca.Function:
     """``n_steps`` discrete steps as one function (a loop in the generated C).
 
-    Carried (in and out, final values only): x, vcv, rng, an_held, an_sample, an_clock,
-    tripped. Per step (one column each): xmv, band, first, w0, wh, w1, t_next; out: y,
-    trip, true.
+    Carried (in and out, final values only): x, vcv, an_held, an_sample, tripped. Per
+    step (one column each): the XMVs, stiction bands, first-call flag, disturbance
+    signals at the three stage times, analyzer sample flags and the noise; out: y, trip,
+    true.
     """
     step = functions.step
     loop = step.mapaccum(f"tep_loop{n_steps}", n_steps, N_CARRIED)

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import math
 
-import casadi as ca
-
 from tep_casadi.constants import RNG_MODULUS, RNG_MULTIPLIER
 
 _INV_MODULUS = 1.0 / RNG_MODULUS  # exact: a power of two
@@ -28,18 +26,3 @@ def uniform_signed(g: float) -> tuple[float, float]:
     """tesub7_ with i < 0: the next state and a draw in [-1, 1)."""
     g = next_state(g)
     return g, g * 2.0 / RNG_MODULUS - 1.0
-
-
-def symbolic_next_state(g):
-    """One generator step as a CasADi expression, for compiled measurement noise."""
-    x = g * RNG_MULTIPLIER
-    return x - RNG_MODULUS * ca.floor(x * _INV_MODULUS)
-
-
-def symbolic_gaussian(g, std):
-    """tesub6_: sum of twelve uniforms in [0, 1) minus 6, times ``std``. Returns (g', x)."""
-    total = 0.0
-    for _ in range(12):
-        g = symbolic_next_state(g)
-        total = total + g / RNG_MODULUS
-    return g, (total - 6.0) * std

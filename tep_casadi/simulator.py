@@ -1,8 +1,10 @@
 """A plant instance: the model's discrete step driven over time, with snapshot/restore.
 
 The true plant and any shadow copy are two instances of ``PlantSimulator``; each owns
-its state, its disturbance realization and its noise generator, and nothing is shared.
-Time is the integer step count ``k`` (t_k = k * 1.8 s); wall time never enters.
+its state and its exogenous sequences (disturbance realization, measurement noise,
+analyzer sample instants), and nothing is shared. Time is the integer step count k
+(t_k = k * 1.8 s); wall time never enters. The exogenous sequences are pure functions
+of (seed, schedule, flags, step), so a snapshot is just the ``PlantState``.
 """
 
 from __future__ import annotations
@@ -15,13 +17,14 @@ import numpy as np
 
 from tep_casadi import constants as k
 from tep_casadi import tags
+from tep_casadi.analyzers import sample_schedule
 from tep_casadi.codegen import BufferedFunction, compile_function
 from tep_casadi.disturbances import STEP_H, DisturbanceRealization, IdvSchedule, stage_times_h
-from tep_casadi.msflag import DEFAULT_MSFLAG, MSFlag
+from tep_casadi.noise import MeasurementNoise
 from tep_casadi.plant import NT, NU, NY, PlantFunctions, Trip, build, chunk
 
 CHUNK_SIZES = (200, 20, 1)  # compiled loop lengths, largest first (20 steps = one 36-s scan)
-_BLOCK_STEPS = 2000  # exogenous inputs are evaluated an hour at a time
+_BLOCK_STEPS = 2000  # exogenous inputs are generated an hour at a time
 
 
 @dataclass(frozen=True)
@@ -31,10 +34,8 @@ class PlantState:
     step: int
     x: np.ndarray
     vcv: np.ndarray  # valve commands after stiction
-    rng: float  # measurement-noise generator state
     an_held: np.ndarray  # analyzer outputs on display
     an_sample: np.ndarray  # analyzer samples waiting out their dead time
-    an_clock: np.ndarray  # next gas / product sample times, h
     trip: Trip
     trip_step: int | None
     y: np.ndarray  # last measurement (XMEAS 1..41)
@@ -60,13 +61,13 @@ class NonFiniteStateError(RuntimeError):
 
 
 @lru_cache(maxsize=None)
-def _compiled(msflag: MSFlag, n_steps: int) -> ca.Function:
-    return compile_function(chunk(build(msflag), n_steps))
+def _compiled(n_steps: int) -> ca.Function:
+    return compile_function(chunk(build(), n_steps))
 
 
-@lru_cache(maxsize=None)
-def _compiled_initial(msflag: MSFlag) -> ca.Function:
-    return compile_function(build(msflag).initial)
+@lru_cache(maxsize=1)
+def _compiled_initial() -> ca.Function:
+    return compile_function(build().initial)
 
 
 class PlantSimulator:
@@ -84,13 +85,17 @@ class PlantSimulator:
         self.schedule = schedule
         self.horizon_steps = int(round(horizon_h / STEP_H))
         self.disturbances = DisturbanceRealization(schedule, horizon_h, disturbance_seed)
-        self.functions: PlantFunctions = build(self.msflag)
+        self.gas_due, self.product_due = sample_schedule(self.horizon_steps + _BLOCK_STEPS)
+        self.noise = MeasurementNoise(noise_seed, self.msflag, self.gas_due, self.product_due)
+        self.functions: PlantFunctions = build()
+        self._loops: dict[int, BufferedFunction] = {}
+        self._block: tuple | None = None
         x0 = np.array(k.INITIAL_STATE if x0 is None else x0, dtype=np.float64)
         w0 = self.disturbances.signals(np.array([0]))[0, 0]
-        y0, held, sample, clock, trip, true0 = (np.array(v).ravel() for v in _compiled_initial(self.msflag)(x0, w0))
+        y0, held, sample, trip, true0 = (np.array(v).ravel() for v in _compiled_initial()(x0, w0))
         self.state = PlantState(
-            step=0, x=x0, vcv=x0[tags.VALVE_STATES].copy(), rng=float(noise_seed), an_held=held, an_sample=sample,
-            an_clock=clock, trip=Trip(int(trip[0])), trip_step=0 if trip[0] else None, y=y0, true=true0,
+            step=0, x=x0, vcv=x0[tags.VALVE_STATES].copy(), an_held=held, an_sample=sample,
+            trip=Trip(int(trip[0])), trip_step=0 if trip[0] else None, y=y0, true=true0,
         )
 
     # -- snapshot / restore -------------------------------------------------------------
@@ -100,7 +105,7 @@ class PlantSimulator:
     def restore(self, state: PlantState) -> None:
         self.state = state
 
-    # -- stepping -------------------------------------------------------------------------
+    # -- exogenous inputs -------------------------------------------------------------------
     def stiction_band(self, steps: np.ndarray) -> np.ndarray:
         """vst * ivst per step (tefunc: ivst from IDV 14, 15, 19)."""
         idv = self.schedule.at_steps(steps)
@@ -117,26 +122,32 @@ class PlantSimulator:
             band[:, tags.XMV.index(valve)] = k.VALVE_STICTION_BAND * idv[:, tags.IDV.index(channel)]
         return band
 
-    def _exogenous(self, step: int, n: int) -> tuple:
-        """Disturbance signals at the three stage times, stiction bands, first-call flags
-        and step end times for steps step..step+n-1, one row per step."""
-        block = getattr(self, "_block", None)
+    def _exogenous(self, step: int, n: int) -> tuple[np.ndarray, ...]:
+        """Per-step inputs of the compiled loop for steps step..step+n-1, one row each, in
+        the loop's input order: stiction bands, first-call flags, disturbance signals at
+        the three stage times, then, for the output call each step ends with, analyzer
+        sample flags and noise."""
+        block = self._block
         if block is None or not block[0] <= step or step + n > block[1]:
             steps = np.arange(step, step + max(_BLOCK_STEPS, n))
             w = self.disturbances.signals(steps)
-            block = (step, step + steps.size, np.ascontiguousarray(w[:, 0]), np.ascontiguousarray(w[:, 1]),
-                     np.ascontiguousarray(w[:, 2]), self.stiction_band(steps),
-                     (steps == 0).astype(np.float64)[:, None], stage_times_h(steps)[:, 2:3])
+            calls = steps + 1
+            v = self.noise.block(int(calls[0]), calls.size)
+            block = (step, step + steps.size, self.stiction_band(steps), (steps == 0).astype(np.float64)[:, None],
+                     np.ascontiguousarray(w[:, 0]), np.ascontiguousarray(w[:, 1]), np.ascontiguousarray(w[:, 2]),
+                     self.gas_due[calls].astype(np.float64)[:, None],
+                     self.product_due[calls].astype(np.float64)[:, None],
+                     v.continuous, v.gas, v.gas_if_tripped, v.product, v.product_if_tripped)
             self._block = block
         a, b = step - block[0], step - block[0] + n
         return tuple(arr[a:b] for arr in block[2:])
 
     def _loop(self, n: int) -> BufferedFunction:
-        loops = self.__dict__.setdefault("_loops", {})
-        if n not in loops:
-            loops[n] = BufferedFunction(_compiled(self.msflag, n))
-        return loops[n]
+        if n not in self._loops:
+            self._loops[n] = BufferedFunction(_compiled(n))
+        return self._loops[n]
 
+    # -- stepping ---------------------------------------------------------------------------
     def advance(self, xmv: np.ndarray, n_steps: int) -> AdvanceResult:
         """Hold ``xmv`` (12,) or follow it per step ((n_steps, 12)) for ``n_steps`` steps.
 
@@ -147,13 +158,11 @@ class PlantSimulator:
         ys, trues, done = [], [], 0
         while done < n_steps and s.trip is Trip.NONE:
             n = next(c for c in CHUNK_SIZES if c <= n_steps - done)
-            w0, wh, w1, band, first, t_next = self._exogenous(s.step, n)
-            x_out, vcv, g, held, sample, clock, _tr, y, code, true = self._loop(n)(
-                s.x, s.vcv, s.rng, s.an_held, s.an_sample, s.an_clock, 0.0,
-                xmv[done:done + n], band, first, w0, wh, w1, t_next,
+            x_out, vcv, held, sample, _tripped, y, code, true = self._loop(n)(
+                s.x, s.vcv, s.an_held, s.an_sample, 0.0, xmv[done:done + n], *self._exogenous(s.step, n),
             )
             if not np.all(np.isfinite(x_out)):
-                raise NonFiniteStateError(self._non_finite_message(s, xmv[done:done + n]))
+                raise NonFiniteStateError(self._non_finite_message(s, n))
             code = code[:, 0]
             trip_at = np.flatnonzero(code > 0)
             take = n if trip_at.size == 0 else int(trip_at[0]) + 1
@@ -161,11 +170,11 @@ class PlantSimulator:
             trues.append(true[:take].copy())
             trip = Trip(int(code[take - 1]))
             # carried values are the loop's final ones; after a trip the kernel freezes x
-            # (so x is the trip-step state), and the noise and analyzer memories that ran
-            # on are never used again: a tripped plant is not stepped further
+            # (so x is the trip-step state), and the analyzer memories that ran on are
+            # never used again: a tripped plant is not stepped further
             s = PlantState(
-                step=s.step + take, x=x_out[0].copy(), vcv=vcv[0].copy(), rng=float(g[0, 0]),
-                an_held=held[0].copy(), an_sample=sample[0].copy(), an_clock=clock[0].copy(),
+                step=s.step + take, x=x_out[0].copy(), vcv=vcv[0].copy(),
+                an_held=held[0].copy(), an_sample=sample[0].copy(),
                 trip=trip, trip_step=(s.step + take) if trip is not Trip.NONE else None,
                 y=ys[-1][-1], true=trues[-1][-1],
             )
@@ -178,19 +187,20 @@ class PlantSimulator:
             xmv=np.array(xmv[:done]),
         )
 
-    def _non_finite_message(self, s: PlantState, xmv: np.ndarray) -> str:
-        """Re-run the failing chunk step by step to name the time and first bad state."""
-        probe = PlantSimulator.__new__(PlantSimulator)
-        probe.__dict__.update(self.__dict__)
-        probe.state = s
-        for j in range(xmv.shape[0]):
-            before = probe.state
-            w = probe.disturbances.signals(np.array([before.step]))
-            x_next = np.array(probe.functions.rk4(before.x, before.vcv, w[0, 0], w[0, 1], w[0, 2])).ravel()
-            bad = np.flatnonzero(~np.isfinite(x_next))
+    def _non_finite_message(self, s: PlantState, n: int) -> str:
+        """Re-run the failing stretch one RK4 step at a time to name the time and the
+        first non-finite state."""
+        x, step = s.x, s.step
+        for _ in range(n):
+            _band, _first, w0, wh, w1, *_ = self._exogenous(step, 1)
+            x = np.array(self.functions.rk4(x, s.vcv, w0[0], wh[0], w1[0])).ravel()
+            step += 1
+            bad = np.flatnonzero(~np.isfinite(x))
             if bad.size:
                 tag = tags.STATES.tags[int(bad[0])]
-                return (f"state became non-finite at t = {(before.step + 1) * STEP_H:.4f} h: "
+                return (f"state became non-finite at t = {step * STEP_H:.4f} h: "
                         f"first non-finite state {tag.symbol} {tag.name}")
-            probe.state = replace(before, x=x_next, step=before.step + 1)
-        return f"state became non-finite between t = {s.step * STEP_H:.4f} h and {(s.step + xmv.shape[0]) * STEP_H:.4f} h"
+        return f"state became non-finite between t = {s.step * STEP_H:.4f} h and {(s.step + n) * STEP_H:.4f} h"
+
+
+__all__ = ["PlantSimulator", "PlantState", "AdvanceResult", "NonFiniteStateError", "CHUNK_SIZES", "replace"]

@@ -75,7 +75,7 @@ def test_intermediates_match_kernel_to_round_off(base):
 
 def test_base_case_derivatives(base, capsys):
     x, u, w, _, xdot_c = base
-    xdot = np.array(build(DEFAULT_MSFLAG).rhs(x, u, w)).ravel()
+    xdot = np.array(build().rhs(x, u, w)).ravel()
     abs_err = np.abs(xdot - xdot_c)
     normwise = np.linalg.norm(xdot - xdot_c) / np.linalg.norm(xdot_c)
     with capsys.disabled():
@@ -97,6 +97,6 @@ def test_derivatives_off_steady_state(trial):
     ref = ReferenceKernel(x, k.DEFAULT_SEED, int(DEFAULT_MSFLAG))
     ref.kernel.set_inputs(u, np.zeros(len(tags.IDV)))
     xdot_c = ref.derivative(0.01, x)  # t < 0.1 h: no disturbance renewal yet
-    xdot = np.array(build(DEFAULT_MSFLAG).rhs(x, u, w)).ravel()
+    xdot = np.array(build().rhs(x, u, w)).ravel()
     rel = np.abs(xdot - xdot_c) / np.abs(xdot_c)
     assert rel.max() < 1e-9, (tags.STATES.tags[int(rel.argmax())].name, rel.max())

@@ -8,7 +8,7 @@ from tep_casadi.linearize import base_point, linearize, step_jacobian
 from tep_casadi.msflag import DEFAULT_MSFLAG
 from tep_casadi.plant import build
 
-F = build(DEFAULT_MSFLAG)
+F = build()
 
 
 def _fd(fun, x0, scale):

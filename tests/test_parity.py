@@ -66,7 +66,12 @@ def test_no_disturbance():
     assert_parity(IdvSchedule((), DEFAULT_MSFLAG))
 
 
-@pytest.mark.parametrize("channel", range(1, 29))
+FAST_CHANNELS = {1, 6, 8, 13, 14, 26}  # step, feed loss, random, drift, sticking, worst-conditioned
+
+
+@pytest.mark.parametrize(
+    "channel", [c if c in FAST_CHANNELS else pytest.param(c, marks=pytest.mark.slow) for c in range(1, 29)]
+)
 def test_each_idv_alone(channel):
     assert_parity(IdvSchedule((IdvEvent(channel, 1.0, 0.0),), DEFAULT_MSFLAG))
 
@@ -77,6 +82,7 @@ def test_magnitudes_and_onsets():
     assert_parity(schedule)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1.0, 123456789.0])
 def test_other_seeds(seed):
     assert_parity(IdvSchedule((IdvEvent(8, 1.0, 0.0), IdvEvent(12, 1.0, 0.0)), DEFAULT_MSFLAG), seed)

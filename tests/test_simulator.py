@@ -19,7 +19,7 @@ def test_result_does_not_depend_on_how_time_is_chunked():
     rb = [b.advance(XMV0, n) for n in (1, 20, 39, 200)]
     assert np.array_equal(a.state.x, b.state.x)
     assert np.array_equal(ra.y, np.concatenate([r.y for r in rb]))
-    assert a.state.rng == b.state.rng
+    assert np.array_equal(a.state.an_held, b.state.an_held)
 
 
 def test_snapshot_restore_replays_exactly():
