@@ -67,15 +67,22 @@ def step_s() -> float:
     return _best(lambda: f(*args)) / n
 
 
-def open_loop_run_s(hours: float) -> float:
+def open_loop_run_s(hours: float) -> tuple[float, float]:
+    """(construction, advance) wall time of an open-loop run: construction generates the
+    episode's disturbance realization and analyzer schedule; advance is the stepping,
+    including the measurement noise, block by block."""
     n = int(round(hours / STEP_H))
     xmv = np.array(k.INITIAL_STATE)[tags.VALVE_STATES]
     PlantSimulator(IdvSchedule(), horizon_h=hours).advance(xmv, min(n, 400))  # load compiled code
-
-    def run():
-        PlantSimulator(IdvSchedule(), horizon_h=hours).advance(xmv, n)
-
-    return _best(run, 3)
+    best = (float("inf"), float("inf"))
+    for _ in range(3):
+        t0 = time.perf_counter()
+        sim = PlantSimulator(IdvSchedule(), horizon_h=hours)
+        t1 = time.perf_counter()
+        sim.advance(xmv, n)
+        t2 = time.perf_counter()
+        best = min(best, (t1 - t0, t2 - t1), key=sum)
+    return best
 
 
 def tep_studio_run_s(hours: float) -> float | None:
@@ -98,7 +105,8 @@ def run_benchmark(hours: float = 2.0) -> dict[str, float | int | None]:
     steps = int(round(hours / STEP_H))
     t_rhs = rhs_evaluation_s()
     t_step = step_s()
-    t_run = open_loop_run_s(hours)
+    t_init, t_advance = open_loop_run_s(hours)
+    t_run = t_init + t_advance
     t_ts = tep_studio_run_s(hours)
     n_rhs = RK4_EVALUATIONS_PER_STEP * steps
     return {
@@ -106,10 +114,12 @@ def run_benchmark(hours: float = 2.0) -> dict[str, float | int | None]:
         "steps": steps,
         "rhs_evaluation_us": round(t_rhs * 1e6, 3),
         "step_us": round(t_step * 1e6, 3),
+        "construct_s": round(t_init, 5),
+        "advance_s": round(t_advance, 5),
         "run_s": round(t_run, 5),
-        "run_us_per_step": round(t_run / steps * 1e6, 3),
+        "advance_us_per_step": round(t_advance / steps * 1e6, 3),
         "rhs_evaluations": n_rhs,
-        "run_over_rhs_bound": round(t_run / (n_rhs * t_rhs), 3),
+        "advance_over_rhs_bound": round(t_advance / (n_rhs * t_rhs), 3),
         "tep_studio_run_s": None if t_ts is None else round(t_ts, 5),
         "speedup_vs_tep_studio": None if t_ts is None else round(t_ts / t_run, 3),
         "hours_per_wall_second": round(hours / t_run, 1),
