@@ -319,3 +319,71 @@ CONTINUOUS = tuple(t.name for t in XMEAS if t.name not in ANALYZED)
 # The valve-position states, in XMV order (states 39-50)
 VALVE_STATES = slice(STATES.index(f"valve_{XMV.tags[0].name}"), STATES.index(f"valve_{XMV.tags[-1].name}") + 1)
 assert tuple(STATES.names[VALVE_STATES]) == tuple(f"valve_{n}" for n in XMV.names)
+
+# --- Supervisory setpoints: the nine setpoints a supervisor may move (paper, "Action
+# interface"), with their validated ranges. Base values: the Downs and Vogel base case
+# as run by Ricker (1996). Ranges: inside Downs and Vogel's operating constraints
+# (Table 5: reactor pressure below 2895 kPa, reactor level 50-100 %, separator and
+# stripper levels 30-100 %, reactor temperature below 150 degC), narrowed to what the
+# regulatory layer is tuned for.
+SETPOINTS = _group("setpoint", [
+    ("SP(production_rate)", "production_rate", "m3/h", "Product flow target (stream 11), via the production index", 22.9, 16.0, 30.0),
+    ("SP(pct_g)", "pct_g", "mol%", "G in product, loop 13 setpoint", 53.7, 10.0, 90.0),
+    ("SP(reactor_pressure)", "reactor_pressure", "kPa gauge", "Reactor pressure, loop 12 setpoint", 2705.0, 2550.0, 2895.0),
+    ("SP(reactor_level)", "reactor_level", "%", "Reactor level, loop 11 setpoint", 75.0, 50.0, 90.0),
+    ("SP(separator_level)", "separator_level", "%", "Separator level, loop 10 setpoint", 50.0, 30.0, 80.0),
+    ("SP(stripper_level)", "stripper_level", "%", "Stripper level, loop 9 setpoint", 50.0, 30.0, 80.0),
+    ("SP(reactor_temperature)", "reactor_temperature", "degC", "Reactor temperature, loop 16 setpoint", 120.4, 110.0, 130.0),
+    ("SP(ya)", "ya", "%", "A / (A + C) in reactor feed, loop 14 setpoint", 54.955, 40.0, 70.0),
+    ("SP(yac)", "yac", "mol%", "A + C in reactor feed, loop 15 setpoint", 58.571, 45.0, 70.0),
+])
+
+# --- Regulatory controller: its state and its per-scan diagnostics --------------------
+def _controller_rows() -> list[tuple]:
+    rows = [(f"U({t.symbol})", f"u_{t.name}", "%", f"Commanded {t.description}") for t in XMV]
+    rows += [(f"E({i})", f"e_loop{i}", "", f"Loop {i} error at its previous execution") for i in range(1, 19)]
+    rows += [("E(19H)", "e_loop19_high", "%", "Loop 19 high-override error at the previous scan"),
+             ("E(19L)", "e_loop19_low", "%", "Loop 19 low-override error at the previous scan")]
+    rows += [(f"R({i})", f"r{i}", "", f"Ratio r{i} of loop {i}") for i in range(1, 8)]
+    rows += [
+        ("SP(17)", "separator_temperature_sp", "degC", "Loop 17 set-point, the output of loop 11"),
+        ("EADJ", "eadj", "kmol/h", "Loop 13 output: E-feed molar adjustment"),
+        ("F(8)", "production_trim", "Fp", "Loop 8 output, added to the feeds' production index"),
+        ("F(RAMP)", "production_ramp", "Fp", "Rate-limited production index from the production set-point"),
+        ("F(OR)", "pressure_override", "Fp", "Loop 18 output (<= 0), added to the production index"),
+        ("U5(HI)", "recycle_override_high", "%", "Loop 19 high-override output (<= 0) on the recycle valve"),
+        ("U5(LO)", "recycle_override_low", "%", "Loop 19 low-override output (>= 0) on the recycle valve"),
+        ("SP(G)", "pct_g_ramp", "mol%", "Rate-limited %G set-point in use"),
+        ("YMAX(1)", "capacity_a_feed", "kscmh", "Estimated A-feed capacity (eq. 2)"),
+        ("YMAX(2)", "capacity_d_feed", "kg/h", "Estimated D-feed capacity (eq. 2)"),
+        ("YMAX(3)", "capacity_e_feed", "kg/h", "Estimated E-feed capacity (eq. 2)"),
+        ("YMAX(4)", "capacity_a_c_feed", "kscmh", "Estimated A and C feed capacity (eq. 2)"),
+        ("SAT", "feed_constrained", "1", "1 while a saturated feed caps the production index"),
+        ("M(TRIM)", "trims_on", "1", "Composition trims active (one-way)"),
+        ("M(OVR)", "overrides_on", "1", "Override loops active (one-way)"),
+    ]
+    return [(s, n, u, d, 0.0) for s, n, u, d in rows]
+
+
+CONTROLLER_STATES = _group("controller state", _controller_rows())
+
+
+def _diagnostic_rows() -> list[tuple]:
+    rows = [(f"LO({t.symbol})", f"saturated_low_{t.name}", "1", f"{t.description} at its low limit") for t in XMV]
+    rows += [(f"HI({t.symbol})", f"saturated_high_{t.name}", "1", f"{t.description} at its high limit") for t in XMV]
+    rows += [(f"ERR({i})", f"error_loop{i}", "", f"Loop {i} error this scan") for i in range(1, 19)]
+    rows += [
+        ("ERR(19H)", "error_loop19_high", "%", "Loop 19 high-override error this scan"),
+        ("ERR(19L)", "error_loop19_low", "%", "Loop 19 low-override error this scan"),
+        ("OVR(18)", "pressure_override_active", "1", "Loop 18 is cutting the production index"),
+        ("OUT(18)", "pressure_override_output", "Fp", "Loop 18 output"),
+        ("OVR(19)", "recycle_override_active", "1", "Loop 19 is moving the recycle valve"),
+        ("OUT(19)", "recycle_override_output", "%", "Loop 19 output (high + low)"),
+        ("OVR(SAT)", "feed_saturation_active", "1", "A saturated feed caps the production index"),
+        ("FP", "production_index", "Fp", "Production index applied to the feeds"),
+        ("FP(57)", "production_index_other", "Fp", "Production index applied to purge and underflows"),
+    ]
+    return [(s, n, u, d, 0.0) for s, n, u, d in rows]
+
+
+CONTROLLER_DIAGNOSTICS = _group("controller diagnostic", _diagnostic_rows())

@@ -1,0 +1,1 @@
+"""Ricker's (1996) decentralized regulatory control of the Tennessee Eastman process."""

@@ -1,0 +1,197 @@
+"""The closed loop: a regulatory scan (36 s) and the 20 plant steps it holds, compiled.
+
+One scan is one CasADi function - the PI law of every loop followed by 20 RK4 steps of
+the plant - so the closed loop is exactly linearizable and runs with no Python between
+steps; ``mapaccum`` strings scans into loops of many scans. ``ClosedLoopSimulator``
+drives it over an episode with set-point and configuration schedules; the plant side
+(disturbances, noise, analyzers, interlocks) is a ``PlantSimulator``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from tep_casadi import tags
+from tep_casadi.codegen import BufferedFunction, compile_function
+from tep_casadi.disturbances import STEP_H, IdvSchedule
+from tep_casadi.plant import Trip, build, chunk
+from tep_casadi.regulatory.controller import Configuration, initial_state, scan_function
+from tep_casadi.simulator import PlantSimulator, PlantState
+
+STEPS_PER_SCAN = 20
+SCAN_LOOP_SIZES = (100, 10, 1)  # scans per compiled call (100 scans = 1 h)
+N_CARRIED = 7  # plant (x, vcv, an_held, an_sample, tripped), controller state, last y
+
+
+@lru_cache(maxsize=1)
+def closed_loop_scan() -> ca.Function:
+    """(plant carried, c, y, set-points, activation, analyzer flags, per-step inputs)
+    -> (plant carried, c, y) and per-scan records."""
+    plant = chunk(build(), STEPS_PER_SCAN)
+    ctrl = scan_function()
+    names = [plant.name_in(i) for i in range(plant.n_in())]
+    sym = {n: ca.MX.sym(n, plant.size1_in(i), plant.size2_in(i)) for i, n in enumerate(names)}
+    c = ca.MX.sym("c", ctrl.size1_in(1))
+    y = ca.MX.sym("y", ctrl.size1_in(0))
+    sp = ca.MX.sym("setpoints", ctrl.size1_in(2))
+    act = ca.MX.sym("activate", 2)
+    gas_new = ca.MX.sym("gas_new")
+    prod_new = ca.MX.sym("product_new")
+    xmv, c_next, diag = ctrl(y, c, sp, act, gas_new, prod_new)
+    args = [sym[n] for n in names]
+    args[names.index("xmv")] = ca.repmat(xmv, 1, STEPS_PER_SCAN)
+    x_n, vcv_n, held_n, sample_n, tripped_n, y_steps, trip, true = plant(*args)
+    carried_in = [sym["x"], sym["vcv"], sym["an_held"], sym["an_sample"], sym["tripped"], c, y]
+    per_scan_in = [sp, act, gas_new, prod_new] + [sym[n] for n in names[6:]]
+    inputs = carried_in + per_scan_in
+    in_names = ["x", "vcv", "an_held", "an_sample", "tripped", "c", "y",
+                "setpoints", "activate", "gas_new", "product_new"] + names[6:]
+    outputs = [x_n, vcv_n, held_n, sample_n, tripped_n, c_next, y_steps[:, -1], y_steps, trip, true, xmv, diag]
+    out_names = ["x_next", "vcv_next", "an_held_next", "an_sample_next", "tripped_next", "c_next", "y_next",
+                 "y_steps", "trip_steps", "true_steps", "xmv", "diagnostics"]
+    return ca.Function("tep_closed_loop_scan", inputs, outputs, in_names, out_names)
+
+
+@lru_cache(maxsize=None)
+def _compiled_scans(n_scans: int) -> ca.Function:
+    scan = closed_loop_scan()
+    loop = scan.mapaccum(f"tep_scan_loop{n_scans}", n_scans, N_CARRIED)
+    ins = [ca.MX.sym(scan.name_in(i), scan.size1_in(i), scan.size2_in(i) * (1 if i < N_CARRIED else n_scans))
+           for i in range(scan.n_in())]
+    outs = loop(*ins)
+    final = [o[:, -1] for o in outs[:N_CARRIED]]
+    f = ca.Function(f"tep_scans{n_scans}", ins, final + list(outs[N_CARRIED:]),
+                    [scan.name_in(i) for i in range(scan.n_in())], [scan.name_out(i) for i in range(scan.n_out())])
+    return compile_function(f)
+
+
+@dataclass(frozen=True)
+class SetpointChange:
+    """Set-point ``name`` (tags.SETPOINTS) becomes ``value`` from ``time_h`` on."""
+
+    name: str
+    value: float
+    time_h: float
+
+    def __post_init__(self) -> None:
+        tag = tags.SETPOINTS[self.name]  # KeyError names the unknown set-point
+        if not tag.range_low <= self.value <= tag.range_high:
+            raise ValueError(f"set-point {self.name} = {self.value:g} {tag.unit} is outside its validated range "
+                             f"[{tag.range_low:g}, {tag.range_high:g}]")
+        if not self.time_h >= 0:
+            raise ValueError(f"set-point {self.name}: time {self.time_h:g} h is negative")
+
+
+@dataclass(frozen=True)
+class ScanRecord:
+    """What one call to ``advance`` recorded: per plant step and per scan."""
+
+    steps: np.ndarray
+    y: np.ndarray
+    true: np.ndarray
+    xmv: np.ndarray  # per step (the scan's command, held)
+    scan_steps: np.ndarray
+    diagnostics: np.ndarray  # per scan (tags.CONTROLLER_DIAGNOSTICS)
+
+
+@dataclass
+class ClosedLoopSimulator:
+    """The plant under the regulatory layer, advanced a scan at a time."""
+
+    schedule: IdvSchedule = field(default_factory=IdvSchedule)
+    horizon_h: float = 48.0
+    configuration: Configuration = Configuration(False, False)
+    noise_seed: float = 1431655765.0
+    setpoints: np.ndarray = field(default_factory=lambda: np.array(tags.SETPOINTS.base_vector()))
+
+    def __post_init__(self) -> None:
+        self.plant = PlantSimulator(self.schedule, self.horizon_h, noise_seed=self.noise_seed)
+        s = self.plant.state
+        self.controller = initial_state(s.y, s.x[tags.VALVE_STATES], self.setpoints,
+                                        self.configuration.trims, self.configuration.overrides)
+        self.setpoints = np.array(self.setpoints, dtype=float)
+        self._loops: dict[int, BufferedFunction] = {}
+
+    @property
+    def state(self) -> PlantState:
+        return self.plant.state
+
+    def activate(self, trims: bool = False, overrides: bool = False) -> None:
+        """Switch a component on from the next scan (one way: it cannot be switched off)."""
+        c = self.controller.copy()
+        if trims:
+            c[tags.CONTROLLER_STATES.index("trims_on")] = 1.0
+        if overrides:
+            c[tags.CONTROLLER_STATES.index("overrides_on")] = 1.0
+        self.controller = c
+
+    def set_setpoint(self, name: str, value: float) -> None:
+        SetpointChange(name, value, 0.0)
+        sp = self.setpoints.copy()
+        sp[tags.SETPOINTS.index(name)] = value
+        self.setpoints = sp
+
+    def _loop(self, n: int) -> BufferedFunction:
+        if n not in self._loops:
+            self._loops[n] = BufferedFunction(_compiled_scans(n))
+        return self._loops[n]
+
+    def _analyzer_news(self, scan_steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Did a new analyzer value appear in the 20 steps before each scan?"""
+        gas, prod = self.plant.gas_due, self.plant.product_due
+        window = np.arange(-STEPS_PER_SCAN + 1, 1)
+        idx = np.clip(scan_steps[:, None] + window[None, :], 0, gas.size - 1)
+        return gas[idx].any(axis=1).astype(float), prod[idx].any(axis=1).astype(float)
+
+    def advance(self, n_scans: int) -> ScanRecord:
+        """Run ``n_scans`` scans with the current set-points and configuration; stops at a trip."""
+        s = self.plant.state
+        if s.step % STEPS_PER_SCAN:
+            raise ValueError("the closed loop starts scans on the 36-s grid")
+        recs = {"y": [], "true": [], "xmv": [], "diag": [], "steps": [], "scan_steps": []}
+        done = 0
+        while done < n_scans and s.trip is Trip.NONE:
+            n = next(c for c in SCAN_LOOP_SIZES if c <= n_scans - done)
+            scan_steps = s.step + STEPS_PER_SCAN * np.arange(n)
+            gas_new, prod_new = self._analyzer_news(scan_steps)
+            exo = self.plant._exogenous(s.step, n * STEPS_PER_SCAN)
+            out = self._loop(n)(
+                s.x, s.vcv, s.an_held, s.an_sample, 0.0, self.controller, s.y,
+                np.tile(self.setpoints, (n, 1)), np.zeros((n, 2)), gas_new[:, None], prod_new[:, None], *exo,
+            )
+            x_n, vcv_n, held_n, sample_n, _tr, c_n, y_last, y_steps, trip, true, xmv, diag = out
+            if not np.all(np.isfinite(x_n)):
+                raise RuntimeError(f"closed loop became non-finite between t = {s.time_h:.4f} h and "
+                                   f"{(s.step + n * STEPS_PER_SCAN) * STEP_H:.4f} h")
+            codes = trip[:, 0]
+            hit = np.flatnonzero(codes > 0)
+            take = codes.size if hit.size == 0 else int(hit[0]) + 1
+            steps = s.step + 1 + np.arange(take)
+            recs["steps"].append(steps)
+            recs["y"].append(y_steps[:take].copy())
+            recs["true"].append(true[:take].copy())
+            recs["xmv"].append(np.repeat(xmv, STEPS_PER_SCAN, axis=0)[:take].copy())
+            n_scans_done = -(-take // STEPS_PER_SCAN)
+            recs["diag"].append(diag[:n_scans_done].copy())
+            recs["scan_steps"].append(scan_steps[:n_scans_done])
+            trip_code = Trip(int(codes[take - 1]))
+            self.controller = c_n[0].copy()
+            self.plant.state = PlantState(
+                step=s.step + take, x=x_n[0].copy(), vcv=vcv_n[0].copy(), an_held=held_n[0].copy(),
+                an_sample=sample_n[0].copy(), trip=trip_code,
+                trip_step=(s.step + take) if trip_code is not Trip.NONE else None,
+                y=y_steps[take - 1].copy(), true=true[take - 1].copy(),
+            )
+            s = self.plant.state
+            done += n_scans_done
+        cat = lambda k, w: np.concatenate(recs[k]) if recs[k] else np.empty((0, w))  # noqa: E731
+        return ScanRecord(
+            steps=np.concatenate(recs["steps"]) if recs["steps"] else np.empty(0, int),
+            y=cat("y", len(tags.XMEAS)), true=cat("true", len(tags.TRUE_OUTPUTS)), xmv=cat("xmv", len(tags.XMV)),
+            scan_steps=np.concatenate(recs["scan_steps"]) if recs["scan_steps"] else np.empty(0, int),
+            diagnostics=cat("diag", len(tags.CONTROLLER_DIAGNOSTICS)),
+        )
