@@ -139,6 +139,58 @@ class SimulationSummary:
     out: str | None
 
 
+def parse_setpoint(text: str, horizon_h: float):
+    """``NAME=VALUE[@T]``: set-point NAME (tags.SETPOINTS) to VALUE from T hours (default 0)."""
+    from tep_casadi.regulatory.closed_loop import SetpointChange
+
+    name, eq, rest = text.partition("=")
+    if not eq:
+        raise BadInput(f"argument --setpoint: {text!r} is not NAME=VALUE[@T]")
+    if name not in tags.SETPOINTS.names:
+        raise BadInput(f"argument --setpoint: unknown set-point {name!r} (one of {', '.join(tags.SETPOINTS.names)})")
+    value_text, _, time_text = rest.partition("@")
+    try:
+        value = float(value_text)
+        at = float(time_text) if time_text else 0.0
+    except ValueError:
+        raise BadInput(f"argument --setpoint: {text!r} is not NAME=VALUE[@T]") from None
+    if not (math.isfinite(at) and 0.0 <= at):
+        raise BadInput(f"argument --setpoint: {name} time {at:g} h must be non-negative")
+    if at >= horizon_h:
+        raise BadInput(f"argument --setpoint: {name} at {at:g} h is beyond the {horizon_h:g} h horizon")
+    try:
+        return SetpointChange(name, value, at)
+    except ValueError as exc:
+        raise BadInput(f"argument --setpoint: {exc}") from None
+
+
+def _closed_loop_rows(args, events, msflag, n_steps, sample, seed, changes, x0):
+    from tep_casadi.regulatory.closed_loop import STEPS_PER_SCAN, ClosedLoopSimulator
+    from tep_casadi.regulatory.controller import BASELINE, REFERENCE
+
+    if x0 is not None:
+        raise BadInput("argument --initial-state: only the open loop starts from a given state")
+    config = REFERENCE if args.controller == "reference" else BASELINE
+    sim = ClosedLoopSimulator(IdvSchedule(events, msflag), horizon_h=n_steps * STEP_H, configuration=config,
+                              noise_seed=seed)
+    rows = [(0.0, sim.state.y, sim.state.x[tags.VALVE_STATES].copy())]
+    n_scans = -(-n_steps // STEPS_PER_SCAN)
+    pending = sorted(changes, key=lambda c: c.time_h)
+    scan = 0
+    while scan < n_scans and sim.state.trip_step is None:
+        while pending and pending[0].time_h <= scan * STEPS_PER_SCAN * STEP_H + 1e-12:
+            change = pending.pop(0)
+            sim.set_setpoint(change.name, change.value)
+        next_change = n_scans if not pending else max(scan + 1, int(math.ceil(pending[0].time_h / (STEPS_PER_SCAN * STEP_H) - 1e-9)))
+        rec = sim.advance(min(next_change, n_scans) - scan)
+        keep = (rec.steps % sample == 0) & (rec.steps <= n_steps)
+        if sim.state.trip_step is not None or sim.state.step >= n_steps:
+            keep |= rec.steps == min(rec.steps[-1], n_steps)
+        rows += [(step * STEP_H, y, u) for step, y, u in zip(rec.steps[keep], rec.y[keep], rec.xmv[keep])]
+        scan = sim.state.step // STEPS_PER_SCAN
+    return sim.state, rows
+
+
 def run_simulate(args: argparse.Namespace) -> SimulationSummary:
     events = tuple(parse_idv(text) for text in args.idv)
     try:
@@ -153,13 +205,21 @@ def run_simulate(args: argparse.Namespace) -> SimulationSummary:
         check_writable(out, "--out")
     x0 = load_initial_state(Path(args.initial_state)) if args.initial_state else None
 
+    changes = [parse_setpoint(text, n_steps * STEP_H) for text in args.setpoint]
+    if changes and args.controller == "open":
+        raise BadInput("argument --setpoint: set-points need --controller baseline or reference")
+
     t0 = time.perf_counter()
-    sim = PlantSimulator(IdvSchedule(events, msflag), horizon_h=n_steps * STEP_H, noise_seed=seed, x0=x0)
-    xmv = sim.state.x[tags.VALVE_STATES].copy()  # open loop: XMVs held at the base case
-    rows = [(0.0, sim.state.y, xmv)]
-    result = sim.advance(xmv, n_steps)
-    keep = (result.steps % sample == 0) | (result.steps == result.steps[-1])
-    rows += [(step * STEP_H, y, xmv) for step, y in zip(result.steps[keep], result.y[keep])]
+    if args.controller == "open":
+        sim = PlantSimulator(IdvSchedule(events, msflag), horizon_h=n_steps * STEP_H, noise_seed=seed, x0=x0)
+        xmv = sim.state.x[tags.VALVE_STATES].copy()  # open loop: XMVs held at the base case
+        rows = [(0.0, sim.state.y, xmv)]
+        result = sim.advance(xmv, n_steps)
+        keep = (result.steps % sample == 0) | (result.steps == result.steps[-1])
+        rows += [(step * STEP_H, y, xmv) for step, y in zip(result.steps[keep], result.y[keep])]
+        final = sim.state
+    else:
+        final, rows = _closed_loop_rows(args, events, msflag, n_steps, sample, seed, changes, x0)
     wall = time.perf_counter() - t0
 
     if out is not None:
@@ -170,12 +230,12 @@ def run_simulate(args: argparse.Namespace) -> SimulationSummary:
         for t, y, u in rows:
             writer.writerow([f"{t:.4f}"] + [repr(float(v)) for v in y] + [repr(float(v)) for v in u])
         write_atomic(out, buf.getvalue())
-    trip = sim.state.trip
+    trip = final.trip
     return SimulationSummary(
         seed=int(seed), msflag=int(msflag), controller=args.controller,
         shutdown=trip.reason is not None, shutdown_reason=trip.reason,
-        shutdown_time_h=None if sim.state.trip_step is None else round(sim.state.trip_step * STEP_H, 6),
-        hours_simulated=round(sim.state.time_h, 6), wall_s=round(wall, 4), rows=len(rows),
+        shutdown_time_h=None if final.trip_step is None else round(final.trip_step * STEP_H, 6),
+        hours_simulated=round(min(final.time_h, n_steps * STEP_H), 6), wall_s=round(wall, 4), rows=len(rows),
         out=str(out) if out else None,
     )
 
@@ -203,8 +263,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="tep-asm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sim = sub.add_parser("simulate", help="simulate the plant and write a CSV of XMEAS and XMV")
-    sim.add_argument("--controller", choices=["open"], default="open",
-                     help="open: XMVs held at the base case")
+    sim.add_argument("--controller", choices=["open", "baseline", "reference"], default="open",
+                     help="open: XMVs held at the base case; baseline: Ricker's strategy without the composition "
+                          "trims and overrides; reference: all of it")
+    sim.add_argument("--setpoint", action="append", default=[], metavar="NAME=VALUE[@T]",
+                     help=f"move a set-point ({', '.join(tags.SETPOINTS.names)}) at T hours; repeatable")
     sim.add_argument("--idv", action="append", default=[], metavar="K[:MAG][@T]",
                      help="disturbance channel K at magnitude MAG (default 1) from T hours (default 0); repeatable")
     sim.add_argument("--hours", type=float, default=2.0, help="simulated time, h")

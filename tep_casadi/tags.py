@@ -359,6 +359,7 @@ def _controller_rows() -> list[tuple]:
         ("YMAX(3)", "capacity_e_feed", "kg/h", "Estimated E-feed capacity (eq. 2)"),
         ("YMAX(4)", "capacity_a_c_feed", "kscmh", "Estimated A and C feed capacity (eq. 2)"),
         ("SAT", "feed_constrained", "1", "1 while a saturated feed caps the production index"),
+        ("LOST(A)", "a_feed_lost", "1", "1 once the A feed is declared lost (its demand moved to stream 4)"),
         ("M(TRIM)", "trims_on", "1", "Composition trims active (one-way)"),
         ("M(OVR)", "overrides_on", "1", "Override loops active (one-way)"),
     ]
@@ -380,6 +381,7 @@ def _diagnostic_rows() -> list[tuple]:
         ("OVR(19)", "recycle_override_active", "1", "Loop 19 is moving the recycle valve"),
         ("OUT(19)", "recycle_override_output", "%", "Loop 19 output (high + low)"),
         ("OVR(SAT)", "feed_saturation_active", "1", "A saturated feed caps the production index"),
+        ("OVR(LOSS)", "a_feed_loss_active", "1", "The A feed is declared lost"),
         ("FP", "production_index", "Fp", "Production index applied to the feeds"),
         ("FP(57)", "production_index_other", "Fp", "Production index applied to purge and underflows"),
     ]

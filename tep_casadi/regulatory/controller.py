@@ -110,15 +110,26 @@ def scan_law(y, c, sp, activate, gas_new, product_new):
     nxt["r2"] = feedforward_d(pct_g) - L.D_MOLAR_MASS * nxt["eadj"] / ramp
     nxt["r3"] = feedforward_e(pct_g) + L.E_MOLAR_MASS * nxt["eadj"] / ramp
 
+    # --- A-feed loss (override component): r1 -> 0, demand to stream 4, trims frozen ----
+    a_setpoint = cv("r1") * cv("production_ramp")
+    starved = ca.logic_and(yv("a_feed") < L.A_FEED_LOSS_FRACTION * a_setpoint,
+                           a_setpoint > L.A_FEED_LOSS_FRACTION * L.A_FEED_BASE_KSCMH)
+    newly_lost = ca.logic_and(ca.logic_and(overrides > 0.5, cv("a_feed_lost") < 0.5), starved)
+    lost = ca.fmax(cv("a_feed_lost"), ca.if_else(newly_lost, 1.0, 0.0))
+    nxt["a_feed_lost"] = lost
+    diag["a_feed_loss_active"] = lost
+    r1_now = ca.if_else(newly_lost, 0.0, cv("r1"))
+    r4_now = ca.if_else(newly_lost, cv("r4") + cv("r1") / L.STREAM4_A_FRACTION, cv("r4"))
+
     # --- composition trims (14, 15), in step with the feed analyzer --------------------
     x_a, x_c = yv("reactor_feed_a"), yv("reactor_feed_c")
     e14 = sv("ya") - 100.0 * x_a / (x_a + x_c)
     e15 = sv("yac") - (x_a + x_c)
-    run_trims = ca.logic_and(gas_new > 0.5, trims > 0.5)
+    run_trims = ca.logic_and(ca.logic_and(gas_new > 0.5, trims > 0.5), lost < 0.5)
     d14 = velocity_increment(e14, cv("e_loop14"), LOOP[14].kc, LOOP[14].ti_h, LOOP[14].ts_h)
     d15 = velocity_increment(e15, cv("e_loop15"), LOOP[15].kc, LOOP[15].ti_h, LOOP[15].ts_h)
-    nxt["r1"] = ca.if_else(run_trims, ca.fmax(cv("r1") + d14, LOOP[14].lo), cv("r1"))
-    nxt["r4"] = ca.if_else(run_trims, ca.fmax(cv("r4") + d15 - d14, LOOP[15].lo), cv("r4"))
+    nxt["r1"] = ca.if_else(run_trims, ca.fmax(r1_now + d14, LOOP[14].lo), r1_now)
+    nxt["r4"] = ca.if_else(run_trims, ca.fmax(r4_now + d15 - d14, LOOP[15].lo), r4_now)
     # error memories track the analyzer while the trims are off, so activation is bumpless
     for loop, e in ((14, e14), (15, e15)):
         nxt[f"e_loop{loop}"] = ca.if_else(gas_new > 0.5, e, cv(f"e_loop{loop}"))
@@ -130,6 +141,8 @@ def scan_law(y, c, sp, activate, gas_new, product_new):
     for loop, meas, valve, cap in _FEEDS:
         u = u_prev[valve]
         estimate = ca.if_else(u > L.FEED_SATURATION_VALVE, 100.0 * yv(meas) / ca.fmax(u, 1e-9), cv(cap))
+        if loop == 1:  # a lost A feed no longer limits production
+            estimate = ca.if_else(lost > 0.5, _FULL_SCALE[cap], estimate)
         nxt[cap] = estimate
         ratio = nxt.get(f"r{loop}", cv(f"r{loop}"))
         caps.append((estimate, ratio))

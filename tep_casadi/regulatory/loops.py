@@ -88,6 +88,15 @@ PRESSURE_OVERRIDE_LIMIT_KPA = 2950.0  # loop 18 set-point (p. 214)
 CONDENSER_VALVE_HIGH = 95.0  # loop 19 set-points (p. 214)
 CONDENSER_VALVE_LOW = 5.0
 FEED_SATURATION_VALVE = 50.0  # eq. 2: a feed's capacity is re-estimated above 50 % open
+# A-feed loss (Ricker's base-case run with IDV 6 and his Fig. 11b: r1 -> 0, r4 steps up,
+# trims frozen; the trigger is not published). Here: the A flow below 10 % of a set-point
+# that is itself at least 10 % of the base-case A feed (Downs and Vogel Table 4, 0.25052
+# kscmh; so a trim that merely drives r1 towards 0 cannot trigger it) declares the loss at
+# once, before loop 1 opens the valve into the capacity estimate of eq. 2; the A demand
+# moves to stream 4 at its nominal A fraction (teinit/tefunc: szero of process 1, 0.485).
+A_FEED_LOSS_FRACTION = 0.1
+A_FEED_BASE_KSCMH = 0.25052
+STREAM4_A_FRACTION = 0.485
 D_MOLAR_MASS, E_MOLAR_MASS = 32.0, 46.0  # eqs. 5-6
 # %G feed-forward (MultiLoop_mode1.mdl "Feedforward", through Table 3), shifted to pass
 # through the base-case D and E flows / 100 (36.64, 45.09) at 53.7 %G as in the runs.
