@@ -3,9 +3,11 @@
 Reported: one right-hand-side evaluation (compiled, timed inside a C loop), one
 discrete plant step (RK4's four evaluations plus the output evaluation, noise and
 analyzers), an open-loop run of the requested simulated time through the public
-simulator, and - when tep-studio is importable - tep-studio's own run of the same
-simulated time at its default settings (RK4, 0.01 h calls). Compilation is excluded
-(it is cached on disk); each figure is the best of a few repeats.
+simulator, a 48-h closed-loop episode under the reference controller with IDV(1) from
+1 h, and - when tep-studio is importable - tep-studio's own runs of the same simulated
+time (open loop: RK4, 0.01 h calls; closed loop: its Ricker controller at a 0.01 h
+control interval). Compilation is excluded (it is cached on disk); each figure is the
+best of a few repeats.
 """
 
 from __future__ import annotations
@@ -101,6 +103,44 @@ def tep_studio_run_s(hours: float) -> float | None:
     return _best(run, 3)
 
 
+def closed_loop_run_s(hours: float = 48.0) -> float:
+    """A 48-h episode under the reference controller with IDV(1) from 1 h."""
+    from tep_casadi.disturbances import IdvEvent
+    from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator
+    from tep_casadi.regulatory.controller import REFERENCE
+
+    schedule = IdvSchedule((IdvEvent(1, 1.0, 1.0),))
+    ClosedLoopSimulator(schedule, horizon_h=1.0, configuration=REFERENCE).advance(100)  # load compiled code
+
+    def run():
+        sim = ClosedLoopSimulator(schedule, horizon_h=hours, configuration=REFERENCE)
+        sim.advance(int(round(hours / 0.01)))
+
+    return _best(run, 2)
+
+
+def tep_studio_closed_loop_s(hours: float = 48.0) -> float | None:
+    """tep-studio's own Ricker controller on its kernel, 0.01 h control interval, IDV(1) from 1 h."""
+    try:
+        from tep_studio import TennesseeEastmanProcess
+        from tep_studio.control import ClosedLoopSimulation, RickerMultiLoopController
+    except ImportError:
+        return None
+
+    def schedule(t: float) -> np.ndarray:
+        d = np.zeros(len(tags.IDV))
+        d[tags.IDV.index("a_c_feed_ratio_step")] = 1.0 if t >= 1.0 else 0.0
+        return d
+
+    def run():
+        runner = ClosedLoopSimulation(
+            simulator=TennesseeEastmanProcess(ms_flag=int(DEFAULT_MSFLAG)),
+            controller=RickerMultiLoopController(enable_overrides=True), control_interval=0.01, horizon=hours)
+        runner.run(seed=k.DEFAULT_SEED, disturbance_schedule=schedule, record_every=100)
+
+    return _best(run, 1)
+
+
 def run_benchmark(hours: float = 2.0) -> dict[str, float | int | None]:
     steps = int(round(hours / STEP_H))
     t_rhs = rhs_evaluation_s()
@@ -108,6 +148,8 @@ def run_benchmark(hours: float = 2.0) -> dict[str, float | int | None]:
     t_init, t_advance = open_loop_run_s(hours)
     t_run = t_init + t_advance
     t_ts = tep_studio_run_s(hours)
+    t_cl = closed_loop_run_s()
+    t_ts_cl = tep_studio_closed_loop_s()
     n_rhs = RK4_EVALUATIONS_PER_STEP * steps
     return {
         "simulated_hours": hours,
@@ -123,4 +165,7 @@ def run_benchmark(hours: float = 2.0) -> dict[str, float | int | None]:
         "tep_studio_run_s": None if t_ts is None else round(t_ts, 5),
         "speedup_vs_tep_studio": None if t_ts is None else round(t_ts / t_run, 3),
         "hours_per_wall_second": round(hours / t_run, 1),
+        "closed_loop_48h_s": round(t_cl, 4),
+        "tep_studio_closed_loop_48h_s": None if t_ts_cl is None else round(t_ts_cl, 4),
+        "closed_loop_speedup_vs_tep_studio": None if t_ts_cl is None else round(t_ts_cl / t_cl, 3),
     }
