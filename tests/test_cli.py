@@ -81,3 +81,34 @@ def test_non_finite_run_writes_nothing(tmp_path, capsys):
     assert "non-finite" in err[0] and "t = 0.0005 h" in err[0] and "X(" in err[0]
     assert out.read_text() == "previous contents\n"
     assert {p.name for p in tmp_path.iterdir()} == {"x0.json", "run.csv"}  # no stray temporary file
+
+
+def test_closed_loop_contract(tmp_path, capsys):
+    out = tmp_path / "ref.csv"
+    code = main(["simulate", "--controller", "reference", "--idv", "1@0.5", "--setpoint", "pct_g=50@1.0",
+                 "--hours", "2", "--sample-h", "0.1", "--out", str(out), "--json"])
+    s = json.loads(capsys.readouterr().out)
+    assert code == 0 and s["controller"] == "reference" and s["shutdown"] is False
+    rows = list(csv.reader(out.open()))
+    assert rows[0][0] == "time_h" and len(rows) == 1 + 21
+    assert [float(r[0]) for r in rows[1:4]] == [0.0, 0.1, 0.2]
+
+
+@pytest.mark.parametrize(
+    "args, names",
+    [
+        (["--setpoint", "nope=1"], "unknown set-point 'nope'"),
+        (["--setpoint", "pct_g=95"], "outside its validated range"),
+        (["--setpoint", "reactor_pressure=3100@1"], "outside its validated range"),
+        (["--setpoint", "pct_g=50@5", "--hours", "2"], "beyond the 2 h horizon"),
+        (["--setpoint", "pct_g"], "NAME=VALUE"),
+    ],
+)
+def test_bad_setpoints_one_line_exit_2(args, names, capsys):
+    code = main(["simulate", "--controller", "reference", *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and names in err[0] and "--setpoint" in err[0], err
+
+
+def test_setpoints_need_a_controller(capsys):
+    assert main(["simulate", "--setpoint", "pct_g=50"]) == 2

@@ -101,4 +101,7 @@ def test_diagnostics_are_reported_every_scan():
     assert rec.diagnostics[-1, D.index("a_feed_loss_active")] == 1.0
     assert np.any(rec.diagnostics[:, D.index("pressure_override_active")] == 1.0)
     assert np.all(rec.diagnostics[:, D.index("production_index")] > 0)
-    assert STEP_H > 0
+    last = rec.diagnostics_at(-1)
+    assert last.a_feed_loss_active and last.time_h == pytest.approx(rec.scan_steps[-1] * STEP_H)
+    assert set(last.loop_errors) == {f"loop{i}" for i in range(1, 19)} | {"loop19_high", "loop19_low"}
+    assert all(v in ("low", "high") for v in last.saturated.values())

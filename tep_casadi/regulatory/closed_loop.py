@@ -87,6 +87,43 @@ class SetpointChange:
 
 
 @dataclass(frozen=True)
+class ControllerDiagnostics:
+    """The regulatory layer's diagnostics at one scan (tags.CONTROLLER_DIAGNOSTICS)."""
+
+    time_h: float
+    saturated: dict[str, str]  # XMV name -> "low" or "high", for valves at a limit
+    pressure_override_active: bool
+    pressure_override_output: float
+    recycle_override_active: bool
+    recycle_override_output: float
+    feed_saturation_active: bool
+    a_feed_loss_active: bool
+    loop_errors: dict[str, float]  # "loop1".."loop18", "loop19_high", "loop19_low"
+    production_index: float
+
+    @classmethod
+    def from_row(cls, time_h: float, row: np.ndarray) -> "ControllerDiagnostics":
+        d = dict(zip(tags.CONTROLLER_DIAGNOSTICS.names, row.tolist()))
+        saturated = {}
+        for name in tags.XMV.names:
+            if d[f"saturated_low_{name}"] > 0.5:
+                saturated[name] = "low"
+            elif d[f"saturated_high_{name}"] > 0.5:
+                saturated[name] = "high"
+        errors = {k.removeprefix("error_"): v for k, v in d.items() if k.startswith("error_")}
+        return cls(
+            time_h=time_h, saturated=saturated,
+            pressure_override_active=d["pressure_override_active"] > 0.5,
+            pressure_override_output=d["pressure_override_output"],
+            recycle_override_active=d["recycle_override_active"] > 0.5,
+            recycle_override_output=d["recycle_override_output"],
+            feed_saturation_active=d["feed_saturation_active"] > 0.5,
+            a_feed_loss_active=d["a_feed_loss_active"] > 0.5,
+            loop_errors=errors, production_index=d["production_index"],
+        )
+
+
+@dataclass(frozen=True)
 class ScanRecord:
     """What one call to ``advance`` recorded: per plant step and per scan."""
 
@@ -96,6 +133,10 @@ class ScanRecord:
     xmv: np.ndarray  # per step (the scan's command, held)
     scan_steps: np.ndarray
     diagnostics: np.ndarray  # per scan (tags.CONTROLLER_DIAGNOSTICS)
+
+    def diagnostics_at(self, i: int) -> ControllerDiagnostics:
+        """Typed diagnostics of the i-th recorded scan."""
+        return ControllerDiagnostics.from_row(float(self.scan_steps[i] * STEP_H), self.diagnostics[i])
 
 
 @dataclass
