@@ -29,7 +29,7 @@ def test_velocity_pi_clamps_without_windup():
 
 def test_every_loop_is_data_with_a_source():
     assert [spec.number for spec in LOOPS] == list(range(1, 20))
-    assert {s.number for s in LOOPS if s.component is Component.TRIMS} == {14, 15}
+    assert {s.number for s in LOOPS if s.component is Component.TRIMS} == {13, 14, 15}
     assert {s.number for s in LOOPS if s.component is Component.OVERRIDES} == {18, 19}
     assert all(s.source and s.ti_h > 0 and s.lo < s.hi for s in LOOPS)
 

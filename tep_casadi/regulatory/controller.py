@@ -100,11 +100,14 @@ def scan_law(y, c, sp, activate, gas_new, product_new):
         e = sv(setpoint) - yv(meas)
         nxt[out] = _pi(loop, e, cv(f"e_loop{loop}"), cv(out))
         nxt[f"e_loop{loop}"], diag[f"error_loop{loop}"] = e, e
-    pct_g = _rate_limit(cv("pct_g_ramp"), sv("pct_g"), L.PCT_G_RAMP_PER_H * SCAN_H)
+    # the %G loop and the set-point's feed-forward belong to the trims component (see
+    # docs/regulatory.md): with trims off the D/E ratios hold and a grade change is ignored
+    pct_g = ca.if_else(trims > 0.5, _rate_limit(cv("pct_g_ramp"), sv("pct_g"), L.PCT_G_RAMP_PER_H * SCAN_H),
+                       cv("pct_g_ramp"))
     nxt["pct_g_ramp"] = pct_g
     e13 = pct_g - yv("product_g")
     new_g = product_new > 0.5
-    nxt["eadj"] = ca.if_else(new_g, _pi(13, e13, cv("e_loop13"), cv("eadj")), cv("eadj"))
+    nxt["eadj"] = ca.if_else(ca.logic_and(new_g, trims > 0.5), _pi(13, e13, cv("e_loop13"), cv("eadj")), cv("eadj"))
     nxt["e_loop13"] = ca.if_else(new_g, e13, cv("e_loop13"))
     diag["error_loop13"] = e13
     nxt["r2"] = feedforward_d(pct_g) - L.D_MOLAR_MASS * nxt["eadj"] / ramp

@@ -62,8 +62,9 @@ LOOPS: tuple[LoopSpec, ...] = (
              "Table 2 loop 11; output range 0-120 degC from MultiLoop_mode1.mdl"),
     LoopSpec(12, "reactor_pressure", "r5", -1e-4, 20 * MIN_H, _FAST, 0, 0.02, Component.BASE,
              "Table 2 loop 12; r5 within 0-0.02 as in the base-case runs"),
-    LoopSpec(13, "product_g", "eadj", -0.4, 100 * MIN_H, 0.25, -1e9, 1e9, Component.BASE,
-             "Table 2 loop 13; Ts 0.25 h with the product analyzer (p. 212)"),
+    LoopSpec(13, "product_g", "eadj", -0.4, 100 * MIN_H, 0.25, -1e9, 1e9, Component.TRIMS,
+             "Table 2 loop 13; Ts 0.25 h with the product analyzer (p. 212); in the trims component "
+             "with the %G feed-forward (docs/regulatory.md)"),
     LoopSpec(14, "ya", "r1", 2e-4, 60 * MIN_H, 0.1, 0, 1e9, Component.TRIMS,
              "Table 2 loop 14; Ts 0.1 h with the feed analyzer (p. 213); r1 >= 0 as in the runs"),
     LoopSpec(15, "yac", "r4", 3e-4, 120 * MIN_H, 0.1, 0.084, 1e9, Component.TRIMS,
