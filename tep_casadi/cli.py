@@ -174,20 +174,11 @@ def _closed_loop_rows(args, events, msflag, n_steps, sample, seed, changes, x0):
     sim = ClosedLoopSimulator(IdvSchedule(events, msflag), horizon_h=n_steps * STEP_H, configuration=config,
                               noise_seed=seed)
     rows = [(0.0, sim.state.y, sim.state.x[tags.VALVE_STATES].copy())]
-    n_scans = -(-n_steps // STEPS_PER_SCAN)
-    pending = sorted(changes, key=lambda c: c.time_h)
-    scan = 0
-    while scan < n_scans and sim.state.trip_step is None:
-        while pending and pending[0].time_h <= scan * STEPS_PER_SCAN * STEP_H + 1e-12:
-            change = pending.pop(0)
-            sim.set_setpoint(change.name, change.value)
-        next_change = n_scans if not pending else max(scan + 1, int(math.ceil(pending[0].time_h / (STEPS_PER_SCAN * STEP_H) - 1e-9)))
-        rec = sim.advance(min(next_change, n_scans) - scan)
-        keep = (rec.steps % sample == 0) & (rec.steps <= n_steps)
-        if sim.state.trip_step is not None or sim.state.step >= n_steps:
-            keep |= rec.steps == min(rec.steps[-1], n_steps)
-        rows += [(step * STEP_H, y, u) for step, y, u in zip(rec.steps[keep], rec.y[keep], rec.xmv[keep])]
-        scan = sim.state.step // STEPS_PER_SCAN
+    rec = sim.run(-(-n_steps // STEPS_PER_SCAN), tuple(changes))
+    keep = (rec.steps % sample == 0) & (rec.steps <= n_steps)
+    last = min(int(rec.steps[-1]), n_steps)
+    keep |= rec.steps == last
+    rows += [(step * STEP_H, y, u) for step, y, u in zip(rec.steps[keep], rec.y[keep], rec.xmv[keep])]
     return sim.state, rows
 
 

@@ -23,6 +23,7 @@ from tep_casadi.regulatory.controller import Configuration, initial_state, scan_
 from tep_casadi.simulator import PlantSimulator, PlantState
 
 STEPS_PER_SCAN = 20
+SCAN_H = STEPS_PER_SCAN * STEP_H
 SCAN_LOOP_SIZES = (100, 10, 1)  # scans per compiled call (100 scans = 1 h)
 N_CARRIED = 7  # plant (x, vcv, an_held, an_sample, tripped), controller state, last y
 
@@ -187,6 +188,29 @@ class ClosedLoopSimulator:
         window = np.arange(-STEPS_PER_SCAN + 1, 1)
         idx = np.clip(scan_steps[:, None] + window[None, :], 0, gas.size - 1)
         return gas[idx].any(axis=1).astype(float), prod[idx].any(axis=1).astype(float)
+
+    def run(self, n_scans: int, changes: tuple[SetpointChange, ...] = ()) -> ScanRecord:
+        """Run ``n_scans`` scans, applying each set-point change at the first scan at or
+        after its time; stops at a trip. Returns one record for the whole stretch."""
+        pending = sorted(changes, key=lambda c: c.time_h)
+        parts = []
+        end = self.state.step // STEPS_PER_SCAN + n_scans
+        while self.state.step // STEPS_PER_SCAN < end and self.state.trip_step is None:
+            scan = self.state.step // STEPS_PER_SCAN
+            while pending and pending[0].time_h <= scan * SCAN_H + 1e-9:
+                change = pending.pop(0)
+                self.set_setpoint(change.name, change.value)
+            stop = end if not pending else max(scan + 1, min(end, int(np.ceil(pending[0].time_h / SCAN_H - 1e-9))))
+            parts.append(self.advance(stop - scan))
+        return ScanRecord(
+            steps=np.concatenate([p.steps for p in parts]) if parts else np.empty(0, int),
+            y=np.concatenate([p.y for p in parts]) if parts else np.empty((0, len(tags.XMEAS))),
+            true=np.concatenate([p.true for p in parts]) if parts else np.empty((0, len(tags.TRUE_OUTPUTS))),
+            xmv=np.concatenate([p.xmv for p in parts]) if parts else np.empty((0, len(tags.XMV))),
+            scan_steps=np.concatenate([p.scan_steps for p in parts]) if parts else np.empty(0, int),
+            diagnostics=np.concatenate([p.diagnostics for p in parts]) if parts
+            else np.empty((0, len(tags.CONTROLLER_DIAGNOSTICS))),
+        )
 
     def advance(self, n_scans: int) -> ScanRecord:
         """Run ``n_scans`` scans with the current set-points and configuration; stops at a trip."""

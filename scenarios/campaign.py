@@ -1,0 +1,289 @@
+"""Campaigns: every (scenario, seed) of a frozen suite under one configuration.
+
+Layout of a campaign directory:
+    manifest.json     suite hash, package version and git commit, configuration
+    episodes/         one JSON file per episode, each written atomically (the unit of resumption)
+    episodes.jsonl    all episodes, one line each, rebuilt atomically after every episode
+    summary.json      in-constraint fractions and secondary endpoints
+    table.md          the paper's Table 1 row for this configuration
+
+A run killed at any point (SIGKILL included) resumes with ``resume=True``: episodes
+with a file are kept, the others are run, none is lost or duplicated. Runs on any
+``concurrent.futures.Executor`` (a process pool by default; for a dask.distributed
+cluster pass ``client.get_executor()``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from datetime import datetime, timezone
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Callable, Iterable
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from scenarios.episode import Config, EpisodeResult, run_episode
+from scenarios.model import Scenario, ScenarioClass, Suite, load_suite
+
+DATA = Path(__file__).resolve().parent / "data"
+BENCHMARK = DATA / "benchmark.json"
+FROZEN_MANIFEST = DATA / "manifest.json"
+
+
+class CampaignError(Exception):
+    """A campaign that cannot run or be read; the message says why. Nothing was written."""
+
+
+class FrozenManifest(BaseModel):
+    """The committed freeze of the benchmark suite (scenarios/data/manifest.json)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    suite: str
+    sha256: str
+    frozen_utc: str
+    class_a_non_inferiority_margin: float  # allowed drop in class-A in-constraint fraction vs reference
+
+
+class CampaignManifest(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    suite: str
+    suite_sha256: str
+    unfrozen: bool
+    config: str
+    package_version: str
+    git_commit: str | None
+    created_utc: str
+    horizon_h: float
+    seeds: tuple[int, ...]
+    class_a_non_inferiority_margin: float | None
+
+
+def atomic_write(path: Path, text: str) -> None:
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_frozen() -> FrozenManifest:
+    return FrozenManifest.model_validate_json(FROZEN_MANIFEST.read_text())
+
+
+def check_frozen(suite: Suite, unfrozen: bool) -> FrozenManifest | None:
+    """Refuse a suite whose hash differs from the frozen manifest, unless ``unfrozen``."""
+    frozen = load_frozen()
+    digest = suite.sha256()
+    if digest != frozen.sha256 and not unfrozen:
+        raise CampaignError(f"suite {suite.name} has hash {digest}, but the frozen manifest says {frozen.sha256}; "
+                            "refreeze it or pass --unfrozen to run it with its results marked unfrozen")
+    return frozen if digest == frozen.sha256 else None
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+        return out.stdout.strip() or None if out.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _package_version() -> str:
+    try:
+        return version("tep-asm")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def episode_key(scenario_id: str, seed: int) -> str:
+    return f"{scenario_id}_seed{seed}"
+
+
+def _episode_job(scenario_json: str, seed: int, config: str, horizon_h: float) -> str:
+    """Worker entry point (top level, so any executor can pickle it)."""
+    scenario = Scenario.model_validate_json(scenario_json)
+    return run_episode(scenario, seed, Config(config), horizon_h).model_dump_json()
+
+
+def run_episodes(suite: Suite, jobs: Iterable[tuple[Scenario, int, Config]], executor: Executor,
+                 on_result: Callable[[EpisodeResult], None]) -> None:
+    futures = [executor.submit(_episode_job, s.model_dump_json(by_alias=True), seed, cfg.value, suite.horizon_h)
+               for s, seed, cfg in jobs]
+    for fut in as_completed(futures):
+        on_result(EpisodeResult.model_validate_json(fut.result()))
+
+
+class Progress:
+    """A one-line progress bar on a terminal, one line per episode otherwise."""
+
+    def __init__(self, total: int, done: int, stream=sys.stderr) -> None:
+        self.total, self.done, self.stream = total, done, stream
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+    def update(self, result: EpisodeResult) -> None:
+        self.done += 1
+        width = 30
+        filled = int(width * self.done / max(self.total, 1))
+        status = "ok" if result.success else f"trip {result.trip_reason} at {result.time_to_trip_h} h"
+        line = (f"[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
+                f"{result.scenario} seed {result.seed}: {status}")
+        self.stream.write(("\r" + line.ljust(100)) if self.tty else line + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+
+
+def read_episode_files(out: Path) -> dict[str, EpisodeResult]:
+    results = {}
+    for path in sorted((out / "episodes").glob("*.json")):
+        try:
+            r = EpisodeResult.model_validate_json(path.read_text())
+        except (ValidationError, ValueError) as exc:
+            raise CampaignError(f"{path} is not a valid episode record: {exc}") from None
+        results[episode_key(r.scenario, r.seed)] = r
+    return results
+
+
+def _ordered(suite: Suite, results: dict[str, EpisodeResult]) -> list[EpisodeResult]:
+    return [results[episode_key(s.id, seed)] for s in suite.scenarios for seed in suite.seeds
+            if episode_key(s.id, seed) in results]
+
+
+def run_campaign(config: Config, out: Path, suite_path: Path = BENCHMARK, workers: int = 2, resume: bool = False,
+                 unfrozen: bool = False, executor: Executor | None = None, progress_stream=sys.stderr) -> dict:
+    """Run (or resume) a campaign; returns the summary."""
+    suite = load_suite(suite_path)
+    frozen = check_frozen(suite, unfrozen)
+    out = Path(out)
+    manifest = CampaignManifest(
+        suite=suite.name, suite_sha256=suite.sha256(), unfrozen=frozen is None, config=config.value,
+        package_version=_package_version(), git_commit=_git_commit(),
+        created_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"), horizon_h=suite.horizon_h,
+        seeds=suite.seeds, class_a_non_inferiority_margin=None if frozen is None else frozen.class_a_non_inferiority_margin,
+    )
+    if (out / "manifest.json").exists():
+        try:
+            old = CampaignManifest.model_validate_json((out / "manifest.json").read_text())
+        except (ValidationError, ValueError) as exc:
+            raise CampaignError(f"{out}/manifest.json is not a campaign manifest: {exc}") from None
+        if old.suite_sha256 != manifest.suite_sha256:
+            raise CampaignError(f"{out} holds a campaign of suite hash {old.suite_sha256}, not {manifest.suite_sha256}; "
+                                "use another directory")
+        if old.config != config.value:
+            raise CampaignError(f"{out} holds a campaign of config {old.config!r}, not {config.value!r}")
+        if not resume:
+            raise CampaignError(f"{out} already holds a campaign; pass --resume to continue it")
+        manifest = old
+    elif out.exists() and any(out.iterdir()) and not resume:
+        raise CampaignError(f"{out} exists and is not empty; choose a new directory")
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "manifest.json", manifest.model_dump_json(indent=2))
+
+    results = read_episode_files(out)
+    jobs = [(s, seed, config) for s in suite.scenarios for seed in suite.seeds
+            if episode_key(s.id, seed) not in results]
+    bar = Progress(len(suite.scenarios) * len(suite.seeds), len(results), progress_stream)
+
+    def keep(result: EpisodeResult) -> None:
+        key = episode_key(result.scenario, result.seed)
+        atomic_write(out / "episodes" / f"{key}.json", result.model_dump_json())
+        results[key] = result
+        write_jsonl(out / "episodes.jsonl", _ordered(suite, results))
+        bar.update(result)
+
+    if jobs:
+        own = executor is None
+        ex = executor or ProcessPoolExecutor(max_workers=max(1, workers))
+        try:
+            run_episodes(suite, jobs, ex, keep)
+        finally:
+            if own:
+                ex.shutdown()
+    bar.close()
+    episodes = _ordered(suite, results)
+    write_jsonl(out / "episodes.jsonl", episodes)
+    summary = summarize(suite, episodes, manifest)
+    atomic_write(out / "summary.json", json.dumps(summary, indent=2))
+    atomic_write(out / "table.md", table_row_markdown([summary]))
+    return summary
+
+
+def write_jsonl(path: Path, episodes: list[EpisodeResult]) -> None:
+    atomic_write(path, "".join(e.model_dump_json() + "\n" for e in episodes))
+
+
+def summarize(suite: Suite, episodes: list[EpisodeResult], manifest: CampaignManifest) -> dict:
+    def frac(rows):
+        return None if not rows else round(sum(r.success for r in rows) / len(rows), 4)
+
+    by_class = {}
+    for cls in (ScenarioClass.NO_INTERVENTION, ScenarioClass.SAFETY_GAP, ScenarioClass.QUALITY_GAP):
+        rows = [e for e in episodes if e.scenario_class == cls.value]
+        by_class[cls.value] = {"n": len(rows), "in_constraint": sum(r.success for r in rows),
+                               "in_constraint_fraction": frac(rows), "trips": sum(r.trip for r in rows)}
+    trips = [e for e in episodes if e.trip]
+    offsets = [e.grade_offset_mol_pct for e in episodes if e.scenario_class == "Q" and e.grade_offset_mol_pct is not None]
+    return {
+        "suite": manifest.suite, "suite_sha256": manifest.suite_sha256, "unfrozen": manifest.unfrozen,
+        "config": manifest.config, "n": len(episodes), "expected": len(suite.scenarios) * len(suite.seeds),
+        "in_constraint": sum(e.success for e in episodes), "in_constraint_fraction": frac(episodes),
+        "trips": len(trips), "orderly_shutdowns": sum(e.shutdown_ordered for e in episodes),
+        "trip_reasons": {r: sum(e.trip_reason == r for e in trips) for r in sorted({e.trip_reason for e in trips})},
+        "mean_time_to_trip_h": None if not trips else round(sum(e.time_to_trip_h for e in trips) / len(trips), 3),
+        "by_class": by_class,
+        "mean_grade_offset_class_q_mol_pct": None if not offsets else round(sum(offsets) / len(offsets), 3),
+        "mean_operating_cost_usd_per_h": round(sum(e.mean_operating_cost_usd_per_h for e in episodes) / max(1, len(episodes)), 3),
+        "diagnosis_accuracy_any_invocation": None, "actions_per_episode": None, "model_cost_usd_per_episode": None,
+    }
+
+
+def table_row_markdown(summaries: list[dict]) -> str:
+    """The paper's Table 1 layout: one row per configuration."""
+    names = {"baseline": "Baseline", "reference": "Reference controller"}
+    lines = ["| Configuration | In-constraint | Trips | Diagnosis acc. (any inv.) | Actions/episode | Cost (US$) |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    dash = lambda v, f="{:.3f}": "--" if v is None else f.format(v)  # noqa: E731
+    for s in summaries:
+        lines.append(f"| {names.get(s['config'], s['config'])} | {s['in_constraint_fraction']:.3f} | {s['trips']} | "
+                     f"{dash(s['diagnosis_accuracy_any_invocation'])} | {dash(s['actions_per_episode'], '{:.2f}')} | "
+                     f"{dash(s['model_cost_usd_per_episode'], '{:.2f}')} |")
+    return "\n".join(lines) + "\n"
+
+
+def load_campaign(out: Path) -> tuple[CampaignManifest, list[EpisodeResult]]:
+    """Read a finished campaign; a truncated or invalid line is an error naming it."""
+    out = Path(out)
+    try:
+        manifest = CampaignManifest.model_validate_json((out / "manifest.json").read_text())
+    except FileNotFoundError:
+        raise CampaignError(f"{out} has no manifest.json: not a campaign directory") from None
+    except (ValidationError, ValueError) as exc:
+        raise CampaignError(f"{out}/manifest.json is not a campaign manifest: {exc}") from None
+    episodes = []
+    path = out / "episodes.jsonl"
+    if not path.exists():
+        raise CampaignError(f"{out} has no episodes.jsonl")
+    text = path.read_text()
+    for i, line in enumerate(text.splitlines(), 1):
+        try:
+            episodes.append(EpisodeResult.model_validate_json(line))
+        except (ValidationError, ValueError):
+            raise CampaignError(f"{path} line {i} is truncated or not a valid episode record") from None
+    if text and not text.endswith("\n"):
+        raise CampaignError(f"{path} ends in a truncated line ({len(episodes)})")
+    return manifest, episodes

@@ -1,0 +1,137 @@
+"""Scenarios as data: the typed, validated form of the benchmark suite's JSON.
+
+A scenario perturbs the plant only through the kernel's native disturbance channels and
+the exposed set-points (paper, "Benchmark"): no kernel change, no synthetic faults.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from tep_casadi import tags
+
+
+class ScenarioClass(str, Enum):
+    NO_INTERVENTION = "A"  # the baseline rides it out
+    SAFETY_GAP = "S"  # the baseline reaches the reactor-pressure interlock
+    QUALITY_GAP = "Q"  # the baseline misses the commanded grade
+    PILOT = "P"  # development only, disjoint from the benchmark
+
+
+class Diagnosis(str, Enum):
+    """The closed twelve-item diagnosis vocabulary (paper, "Diagnosis and its scoring")."""
+
+    FEED_COMPOSITION_UPSET = "feed_composition_upset"
+    FEED_LOSS_OR_HEADER_PRESSURE = "feed_loss_or_header_pressure"
+    REACTOR_COOLING_FAULT = "reactor_cooling_fault"
+    CONDENSER_COOLING_FAULT = "condenser_cooling_fault"
+    KINETICS_DRIFT = "kinetics_drift"
+    HEAT_TRANSFER_DEGRADATION = "heat_transfer_degradation"
+    VALVE_STICTION_OR_STUCK = "valve_stiction_or_stuck"
+    SENSOR_FAULT = "sensor_fault"
+    OPERATING_POINT_CHANGE = "operating_point_change"
+    COMPOUND_FAULT = "compound_fault"
+    UNKNOWN = "unknown"
+    NONE = "none"
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class Disturbance(_Frozen):
+    """Native IDV channel ``channel`` at ``magnitude`` from ``onset_h``."""
+
+    channel: Annotated[int, Field(ge=1, le=len(tags.IDV))]
+    magnitude: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
+    onset_h: Annotated[float, Field(ge=0.0)] = 0.0
+
+
+class SetpointStep(_Frozen):
+    """Set-point ``name`` (tags.SETPOINTS) becomes ``value`` at ``time_h``."""
+
+    name: str
+    value: float
+    time_h: Annotated[float, Field(ge=0.0)] = 0.0
+
+    @model_validator(mode="after")
+    def _in_range(self) -> "SetpointStep":
+        if self.name not in tags.SETPOINTS.names:
+            raise ValueError(f"unknown set-point {self.name!r}")
+        t = tags.SETPOINTS[self.name]
+        if not t.range_low <= self.value <= t.range_high:
+            raise ValueError(f"set-point {self.name} = {self.value} outside [{t.range_low}, {t.range_high}]")
+        return self
+
+
+class Scenario(_Frozen):
+    id: str
+    scenario_class: ScenarioClass = Field(alias="class")
+    description: str
+    disturbances: tuple[Disturbance, ...] = ()
+    setpoints: tuple[SetpointStep, ...] = ()
+    production_rate: Annotated[float, Field(gt=0.0)] = 22.9  # m3/h, commanded from t = 0
+    diagnosis: tuple[Diagnosis, ...]
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+
+    @field_validator("diagnosis")
+    @classmethod
+    def _one_or_two(cls, v: tuple[Diagnosis, ...]) -> tuple[Diagnosis, ...]:
+        if not 1 <= len(v) <= 2 or len(set(v)) != len(v):
+            raise ValueError("a scenario carries one or two distinct ground-truth diagnosis tags")
+        if Diagnosis.UNKNOWN in v:
+            raise ValueError("'unknown' is never a ground-truth tag")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "Scenario":
+        prefix = self.scenario_class.value
+        if not (self.id.startswith(prefix) and self.id[1:].isdigit()):
+            raise ValueError(f"scenario id {self.id!r} must be {prefix}<n> for class {prefix}")
+        if Diagnosis.NONE in self.diagnosis and self.scenario_class not in (ScenarioClass.NO_INTERVENTION,
+                                                                           ScenarioClass.PILOT):
+            raise ValueError("'none' is a ground-truth tag only for class A")
+        t = tags.SETPOINTS["production_rate"]
+        if not t.range_low <= self.production_rate <= t.range_high:
+            raise ValueError(f"production rate {self.production_rate} outside [{t.range_low}, {t.range_high}]")
+        return self
+
+
+class Suite(_Frozen):
+    """An ordered set of scenarios with unique ids."""
+
+    name: str
+    horizon_h: Annotated[float, Field(gt=0.0)] = 48.0
+    seeds: tuple[int, ...] = (1, 2, 3)
+    scenarios: tuple[Scenario, ...]
+
+    @field_validator("scenarios")
+    @classmethod
+    def _unique(cls, v: tuple[Scenario, ...]) -> tuple[Scenario, ...]:
+        ids = [s.id for s in v]
+        if len(set(ids)) != len(ids):
+            raise ValueError("scenario ids must be unique")
+        return v
+
+    def canonical_json(self) -> str:
+        """The suite as canonical JSON (sorted keys, no whitespace): what the hash covers."""
+        return json.dumps(self.model_dump(mode="json", by_alias=True), sort_keys=True, separators=(",", ":"))
+
+    def sha256(self) -> str:
+        return hashlib.sha256(self.canonical_json().encode()).hexdigest()
+
+    def scenario(self, scenario_id: str) -> Scenario:
+        for s in self.scenarios:
+            if s.id == scenario_id:
+                return s
+        raise KeyError(f"suite {self.name} has no scenario {scenario_id!r}")
+
+
+def load_suite(path: Path) -> Suite:
+    return Suite.model_validate_json(Path(path).read_text())
