@@ -115,7 +115,7 @@ def episode_key(scenario_id: str, seed: int) -> str:
 def _episode_job(scenario_json: str, seed: int, config: str, horizon_h: float) -> str:
     """Worker entry point (top level, so any executor can pickle it)."""
     scenario = Scenario.model_validate_json(scenario_json)
-    return run_episode(scenario, seed, Config(config), horizon_h).model_dump_json()
+    return run_episode(scenario, seed, Config(config), horizon_h).to_json()
 
 
 def run_episodes(suite: Suite, jobs: Iterable[tuple[Scenario, int, Config]], executor: Executor,
@@ -201,7 +201,7 @@ def run_campaign(config: Config, out: Path, suite_path: Path = BENCHMARK, worker
 
     def keep(result: EpisodeResult) -> None:
         key = episode_key(result.scenario, result.seed)
-        atomic_write(out / "episodes" / f"{key}.json", result.model_dump_json())
+        atomic_write(out / "episodes" / f"{key}.json", result.to_json())
         results[key] = result
         write_jsonl(out / "episodes.jsonl", _ordered(suite, results))
         bar.update(result)
@@ -224,7 +224,7 @@ def run_campaign(config: Config, out: Path, suite_path: Path = BENCHMARK, worker
 
 
 def write_jsonl(path: Path, episodes: list[EpisodeResult]) -> None:
-    atomic_write(path, "".join(e.model_dump_json() + "\n" for e in episodes))
+    atomic_write(path, "".join(e.to_json() + "\n" for e in episodes))
 
 
 def summarize(suite: Suite, episodes: list[EpisodeResult], manifest: CampaignManifest) -> dict:

@@ -14,7 +14,7 @@ from enum import Enum
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from tep_casadi import constants as k
 from tep_casadi import tags
@@ -51,11 +51,11 @@ class Config(str, Enum):
 
 
 class EpisodeResult(BaseModel):
-    """One line of episodes.jsonl."""
+    """One line of episodes.jsonl (serialize with ``to_json``: the class key is "class")."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
     scenario: str
-    scenario_class: str
+    scenario_class: str = Field(alias="class")
     seed: int
     config: str
     success: bool
@@ -72,6 +72,9 @@ class EpisodeResult(BaseModel):
     grade_offset_mol_pct: float | None
     commanded_pct_g: float
     wall_s: float
+
+    def to_json(self) -> str:
+        return self.model_dump_json(by_alias=True)
 
 
 def _true(rec: ScanRecord, name: str) -> np.ndarray:

@@ -253,6 +253,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="tep-asm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    add_plant_commands(sub)
+    return parser
+
+
+def add_plant_commands(sub) -> None:
+    """``simulate`` and ``bench``; higher layers add their commands beside these."""
     sim = sub.add_parser("simulate", help="simulate the plant and write a CSV of XMEAS and XMV")
     sim.add_argument("--controller", choices=["open", "baseline", "reference"], default="open",
                      help="open: XMVs held at the base case; baseline: Ricker's strategy without the composition "
@@ -274,11 +280,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--hours", type=float, default=2.0, help="simulated time of the timed run, h")
     bench.add_argument("--json", action="store_true", help="compact JSON")
     bench.set_defaults(func=_cmd_bench)
-    return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
+    parser = parser or build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
