@@ -3,6 +3,7 @@
 Layout of a campaign directory:
     manifest.json     suite hash, package version and git commit, configuration
     episodes/         one JSON file per episode, each written atomically (the unit of resumption)
+    trajectories/     each episode's decimated trajectory (every XMEAS, XMV and true output, 0.1 h), .npz
     episodes.jsonl    all episodes, one line each, rebuilt atomically after every episode
     summary.json      in-constraint fractions and secondary endpoints
     table.md          the paper's Table 1 row for this configuration
@@ -112,15 +113,19 @@ def episode_key(scenario_id: str, seed: int) -> str:
     return f"{scenario_id}_seed{seed}"
 
 
-def _episode_job(scenario_json: str, seed: int, config: str, horizon_h: float) -> str:
+def _episode_job(scenario_json: str, seed: int, config: str, horizon_h: float, trajectory: str | None) -> str:
     """Worker entry point (top level, so any executor can pickle it)."""
     scenario = Scenario.model_validate_json(scenario_json)
-    return run_episode(scenario, seed, Config(config), horizon_h).to_json()
+    path = None if trajectory is None else Path(trajectory)
+    return run_episode(scenario, seed, Config(config), horizon_h, trajectory_path=path).to_json()
 
 
 def run_episodes(suite: Suite, jobs: Iterable[tuple[Scenario, int, Config]], executor: Executor,
-                 on_result: Callable[[EpisodeResult], None]) -> None:
-    futures = [executor.submit(_episode_job, s.model_dump_json(by_alias=True), seed, cfg.value, suite.horizon_h)
+                 on_result: Callable[[EpisodeResult], None], trajectories: Path | None = None) -> None:
+    """Run episodes on ``executor``; with ``trajectories`` each episode also saves its
+    decimated trajectory there (every tag, 0.1 h) as <scenario>_seed<n>.npz."""
+    futures = [executor.submit(_episode_job, s.model_dump_json(by_alias=True), seed, cfg.value, suite.horizon_h,
+                               None if trajectories is None else str(trajectories / f"{episode_key(s.id, seed)}.npz"))
                for s, seed, cfg in jobs]
     for fut in as_completed(futures):
         on_result(EpisodeResult.model_validate_json(fut.result()))
@@ -192,6 +197,7 @@ def run_campaign(config: Config, out: Path, suite_path: Path = BENCHMARK, worker
     elif out.exists() and any(out.iterdir()) and not resume:
         raise CampaignError(f"{out} exists and is not empty; choose a new directory")
     (out / "episodes").mkdir(parents=True, exist_ok=True)
+    (out / "trajectories").mkdir(exist_ok=True)
     atomic_write(out / "manifest.json", manifest.model_dump_json(indent=2))
 
     results = read_episode_files(out)
@@ -210,7 +216,7 @@ def run_campaign(config: Config, out: Path, suite_path: Path = BENCHMARK, worker
         own = executor is None
         ex = executor or ProcessPoolExecutor(max_workers=max(1, workers))
         try:
-            run_episodes(suite, jobs, ex, keep)
+            run_episodes(suite, jobs, ex, keep, trajectories=out / "trajectories")
         finally:
             if own:
                 ex.shutdown()

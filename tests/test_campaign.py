@@ -44,6 +44,11 @@ def test_campaign_compare_and_refusals(tmp_path, capsys):
                 "shutdown_ordered"):
         assert key in first
     assert (tmp_path / "b" / "table.md").read_text().startswith("| Configuration")
+    import numpy as np
+
+    traj = np.load(tmp_path / "b" / "trajectories" / "S1_seed1.npz")
+    assert traj["xmeas"].shape[1] == 41 and traj["true"].shape[1] == len(traj["true_names"])
+    assert traj["time_h"][0] == pytest.approx(0.1) and traj["time_h"][-1] == pytest.approx(eps[2].time_to_trip_h)
     result = compare(tmp_path / "r", tmp_path / "b", replicates=200)
     assert (result["n"], result["b"], result["c"]) == (4, 2, 0) and result["delta"] == 0.5
     assert set(result["by_class"]) == {"A", "S"} and result["by_class"]["S"]["b"] == 2
