@@ -31,7 +31,8 @@ def compare(dir_a: Path, dir_b: Path, replicates: int = 10_000) -> dict:
     pairs = [(a, index_b[(a.scenario, a.seed)]) for a in eps_a if (a.scenario, a.seed) in index_b]
     if not pairs:
         raise CampaignError("the campaigns share no (scenario, seed) episode")
-    out = {"a": {"dir": str(dir_a), "config": man_a.config}, "b": {"dir": str(dir_b), "config": man_b.config},
+    out = {"campaign_a": {"dir": str(dir_a), "config": man_a.config},
+           "campaign_b": {"dir": str(dir_b), "config": man_b.config},
            "suite_sha256": man_a.suite_sha256, "unfrozen": man_a.unfrozen or man_b.unfrozen,
            **_binary(pairs), "by_class": {}, "continuous": {}}
     for cls in sorted({a.scenario_class for a, _ in pairs}):

@@ -51,6 +51,7 @@ def test_campaign_compare_and_refusals(tmp_path, capsys):
     assert traj["time_h"][0] == pytest.approx(0.1) and traj["time_h"][-1] == pytest.approx(eps[2].time_to_trip_h)
     result = compare(tmp_path / "r", tmp_path / "b", replicates=200)
     assert (result["n"], result["b"], result["c"]) == (4, 2, 0) and result["delta"] == 0.5
+    assert result["campaign_a"]["config"] == "reference" and result["campaign_b"]["config"] == "baseline"
     assert set(result["by_class"]) == {"A", "S"} and result["by_class"]["S"]["b"] == 2
 
     # the same directory again without --resume, or for another config: refused, untouched
