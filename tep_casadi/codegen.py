@@ -101,6 +101,12 @@ class BufferedFunction:
     """
 
     def __init__(self, function: ca.Function) -> None:
+        for i in range(function.n_in()):
+            if not function.sparsity_in(i).is_dense():
+                raise ValueError(f"{function.name()}: input {function.name_in(i)} is sparse; densify it")
+        for i in range(function.n_out()):
+            if not function.sparsity_out(i).is_dense():
+                raise ValueError(f"{function.name()}: output {function.name_out(i)} is sparse; densify it")
         self.function = function
         self._buffer, self._eval = function.buffer()
         self._in = [np.zeros((function.size2_in(i), function.size1_in(i))) for i in range(function.n_in())]

@@ -20,7 +20,8 @@ from tep_casadi import tags
 from tep_casadi.analyzers import sample_schedule
 from tep_casadi.codegen import BufferedFunction, compile_function
 from tep_casadi.disturbances import STEP_H, DisturbanceRealization, IdvSchedule, stage_times_h
-from tep_casadi.noise import MeasurementNoise
+from tep_casadi.msflag import DEFAULT_MSFLAG, MSFlag
+from tep_casadi.noise import MeasurementNoise, NoiseBlock
 from tep_casadi.plant import NT, NU, NY, PlantFunctions, Trip, build, chunk
 
 CHUNK_SIZES = (200, 20, 1)  # compiled loop lengths, largest first (20 steps = one 36-s scan)
@@ -56,6 +57,31 @@ class AdvanceResult:
     xmv: np.ndarray
 
 
+class HeldDisturbance:
+    """Disturbance signals held at one value (tags.DISTURBANCE_SIGNALS) - the shadow's
+    "last inferred value", or the nominal base vector."""
+
+    def __init__(self, w: np.ndarray | None = None) -> None:
+        base = np.array(tags.DISTURBANCE_SIGNALS.base_vector())
+        self.w = base if w is None else np.asarray(w, dtype=np.float64)
+
+    def signals(self, steps: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(self.w, (np.asarray(steps).size, 3, self.w.size)).copy()
+
+
+class NoNoise:
+    """Noise-free measurements (the shadow's nominal model)."""
+
+    def block(self, first_step: int, n: int) -> NoiseBlock:
+        z = lambda m: np.zeros((n, m))  # noqa: E731
+        return NoiseBlock(z(len(tags.CONTINUOUS)), z(len(tags.GAS_ANALYZER)), z(len(tags.GAS_ANALYZER)),
+                          z(len(tags.PRODUCT_ANALYZER)), z(len(tags.PRODUCT_ANALYZER)))
+
+
+DisturbanceSource = DisturbanceRealization | HeldDisturbance
+NoiseSource = MeasurementNoise | NoNoise
+
+
 class NonFiniteStateError(RuntimeError):
     """The integration produced NaN or infinity."""
 
@@ -80,16 +106,23 @@ class PlantSimulator:
         noise_seed: float = k.DEFAULT_SEED,
         disturbance_seed: float = k.DEFAULT_SEED,
         x0: np.ndarray | None = None,
+        disturbances: "DisturbanceSource | None" = None,
+        noise: "NoiseSource | None" = None,
+        initial: PlantState | None = None,
     ) -> None:
         self.msflag = schedule.msflag
         self.schedule = schedule
-        self.horizon_steps = int(round(horizon_h / STEP_H))
-        self.disturbances = DisturbanceRealization(schedule, horizon_h, disturbance_seed)
+        start = 0 if initial is None else initial.step
+        self.horizon_steps = start + int(round(horizon_h / STEP_H))
+        self.disturbances = disturbances or DisturbanceRealization(schedule, horizon_h, disturbance_seed)
         self.gas_due, self.product_due = sample_schedule(self.horizon_steps + _BLOCK_STEPS)
-        self.noise = MeasurementNoise(noise_seed, self.msflag, self.gas_due, self.product_due)
+        self.noise = noise or MeasurementNoise(noise_seed, self.msflag, self.gas_due, self.product_due)
         self.functions: PlantFunctions = build()
         self._loops: dict[int, BufferedFunction] = {}
         self._block: tuple | None = None
+        if initial is not None:
+            self.state = initial
+            return
         x0 = np.array(k.INITIAL_STATE if x0 is None else x0, dtype=np.float64)
         w0 = self.disturbances.signals(np.array([0]))[0, 0]
         y0, held, sample, trip, true0 = (np.array(v).ravel() for v in _compiled_initial()(x0, w0))
@@ -97,6 +130,15 @@ class PlantSimulator:
             step=0, x=x0, vcv=x0[tags.VALVE_STATES].copy(), an_held=held, an_sample=sample,
             trip=Trip(int(trip[0])), trip_step=0 if trip[0] else None, y=y0, true=true0,
         )
+
+    @classmethod
+    def shadow(cls, state: PlantState, horizon_h: float, w_held: np.ndarray | None = None,
+               msflag: MSFlag = DEFAULT_MSFLAG) -> "PlantSimulator":
+        """A second instance on the same model and step, started from ``state``: no
+        measurement noise, disturbances held at ``w_held`` (nominal if None), no
+        knowledge of the true plant's disturbance schedule."""
+        return cls(IdvSchedule((), msflag), horizon_h, disturbances=HeldDisturbance(w_held), noise=NoNoise(),
+                   initial=state)
 
     # -- snapshot / restore -------------------------------------------------------------
     def snapshot(self) -> PlantState:

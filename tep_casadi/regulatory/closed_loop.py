@@ -149,12 +149,17 @@ class ClosedLoopSimulator:
     configuration: Configuration = Configuration(False, False)
     noise_seed: float = 1431655765.0
     setpoints: np.ndarray = field(default_factory=lambda: np.array(tags.SETPOINTS.base_vector()))
+    plant: PlantSimulator | None = None  # given: run this plant instance (e.g. a shadow)
+    controller: np.ndarray | None = None  # given: start from this controller state
 
     def __post_init__(self) -> None:
-        self.plant = PlantSimulator(self.schedule, self.horizon_h, noise_seed=self.noise_seed)
+        if self.plant is None:
+            self.plant = PlantSimulator(self.schedule, self.horizon_h, noise_seed=self.noise_seed)
         s = self.plant.state
-        self.controller = initial_state(s.y, s.x[tags.VALVE_STATES], self.setpoints,
-                                        self.configuration.trims, self.configuration.overrides)
+        if self.controller is None:
+            self.controller = initial_state(s.y, s.x[tags.VALVE_STATES], self.setpoints,
+                                            self.configuration.trims, self.configuration.overrides)
+        self.controller = np.array(self.controller, dtype=float)
         self.setpoints = np.array(self.setpoints, dtype=float)
         self._loops: dict[int, BufferedFunction] = {}
 

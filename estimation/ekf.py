@@ -1,0 +1,282 @@
+"""Extended Kalman filter on the CasADi plant model: state, disturbances, analyzer samples.
+
+Augmented state (tags-named groups): the 50 plant states; the disturbances an operator
+could infer (``ESTIMATED_DISTURBANCES``, random walks on entries of the disturbance
+signal vector); and, for the sampled analyzers, the pending sample (drawn, not yet
+shown) and the shown sample (on display), 19 each. That makes the multi-rate analyzers
+with dead time exact: at a sample instant the shown sample becomes the pending one and
+the pending one becomes the composition of the state at that instant (Jacobian through
+the step); a displayed value is used once, when it first appears, as shown sample +
+noise.
+
+One filter step = one regulatory scan (36 s): predict through the scan's 20 RK4 steps
+with the commanded valves (the model's valves follow their commands), then update with
+the 22 continuous XMEAS and any new analyzer values. Jacobians are exact (CasADi) for one
+step and for the outputs; the scan's transition Jacobian is the one-step Jacobian at the
+scan start raised to the 20th power (the state moves little in 36 s). The update is
+filterpy's Joseph form. An estimate outside the physical domain is projected back with a
+small QP (osqp) in the metric of the inverse covariance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from filterpy.kalman import ExtendedKalmanFilter
+
+from tep_casadi import constants as k
+from tep_casadi import tags
+from tep_casadi.codegen import BufferedFunction, compile_function
+from tep_casadi.disturbances import STEP_H
+from tep_casadi.plant import build
+
+STEPS_PER_SCAN = 20
+SCAN_H = STEPS_PER_SCAN * STEP_H
+
+
+@dataclass(frozen=True)
+class EstimatedDisturbance:
+    """An entry of tags.DISTURBANCE_SIGNALS estimated as a random walk."""
+
+    signal: str
+    low: float
+    high: float
+    walk_std_per_sqrt_h: float  # random-walk intensity: how fast the operator lets it move
+    initial_std: float
+
+
+# What an operator could infer from the measurements, with physically possible ranges.
+ESTIMATED_DISTURBANCES: tuple[EstimatedDisturbance, ...] = (
+    EstimatedDisturbance("walk_feed4_a_fraction", 0.30, 0.65, 0.02, 0.01),
+    EstimatedDisturbance("walk_feed4_b_fraction", 0.0, 0.05, 0.002, 0.002),
+    EstimatedDisturbance("step_a_feed_loss", 0.0, 1.0, 0.3, 0.05),
+    EstimatedDisturbance("step_c_header_pressure_loss", 0.0, 1.0, 0.3, 0.05),
+    EstimatedDisturbance("walk_reactor_coolant_inlet_temperature", 15.0, 55.0, 1.0, 0.5),
+    EstimatedDisturbance("walk_condenser_coolant_inlet_temperature", 20.0, 60.0, 1.0, 0.5),
+    EstimatedDisturbance("walk_kinetics_factor_1", 0.5, 1.5, 0.03, 0.02),
+    EstimatedDisturbance("walk_kinetics_factor_2", 0.5, 1.5, 0.03, 0.02),
+    EstimatedDisturbance("walk_reactor_heat_transfer", -0.5, 1.0, 0.05, 0.02),
+)
+NX = len(tags.STATES)
+ND = len(ESTIMATED_DISTURBANCES)
+NA = len(tags.ANALYZED)
+N = NX + ND + 2 * NA
+SLICE_X = slice(0, NX)
+SLICE_D = slice(NX, NX + ND)
+SLICE_PENDING = slice(NX + ND, NX + ND + NA)
+SLICE_SHOWN = slice(NX + ND + NA, N)
+_CONT = np.array([tags.XMEAS.index(n) for n in tags.CONTINUOUS])
+_ANALYZED = np.array([tags.XMEAS.index(n) for n in tags.ANALYZED])
+_GAS = np.arange(len(tags.GAS_ANALYZER))  # positions within the analyzed block
+_PRODUCT = np.arange(len(tags.GAS_ANALYZER), NA)
+_NOISE_VAR = np.array(k.XMEAS_NOISE_STD) ** 2
+
+
+def _w_of(d):
+    """Disturbance signal vector with the estimated entries replaced by ``d``."""
+    w = [ca.SX(v) for v in tags.DISTURBANCE_SIGNALS.base_vector()]
+    for i, spec in enumerate(ESTIMATED_DISTURBANCES):
+        w[tags.DISTURBANCE_SIGNALS.index(spec.signal)] = d[i]
+    return ca.vertcat(*w)
+
+
+@lru_cache(maxsize=1)
+def _functions() -> tuple[BufferedFunction, BufferedFunction, BufferedFunction]:
+    f = build()
+    x = ca.SX.sym("x", NX)
+    d = ca.SX.sym("d", ND)
+    u = ca.SX.sym("u", len(tags.XMV))
+    w = _w_of(d)
+    x1 = f.rk4(x, u, w, w, w)
+    xd = ca.vertcat(x, d)
+    step_jac = ca.Function("ekf_step_jac", [x, d, u], [ca.densify(ca.jacobian(x1, xd))], ["x", "d", "u"], ["jac"])
+    y, _ = f.outputs(x, w)
+    out = ca.Function("ekf_outputs", [x, d], [ca.densify(y), ca.densify(ca.jacobian(y, xd))], ["x", "d"], ["y", "jac"])
+    step = ca.Function("ekf_step", [x, d, u], [ca.densify(x1)], ["x", "d", "u"], ["x_next"])
+    scan = step.mapaccum("ekf_scan", STEPS_PER_SCAN, 1)
+    return (BufferedFunction(compile_function(step_jac)), BufferedFunction(compile_function(out)),
+            BufferedFunction(compile_function(scan)))
+
+
+def _bounds() -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.full(N, -np.inf), np.full(N, np.inf)
+    for i, t in enumerate(tags.STATES):
+        if "holdup" in t.name or "internal_energy" in t.name:
+            lo[i] = 0.0
+        if t.name.startswith("valve_"):
+            lo[i], hi[i] = 0.0, 100.0
+    for i, spec in enumerate(ESTIMATED_DISTURBANCES):
+        lo[NX + i], hi[NX + i] = spec.low, spec.high
+    lo[NX + ND:], hi[NX + ND:] = 0.0, 100.0  # analyzer samples are mol %
+    return lo, hi
+
+
+def _initial_state_std(x0: np.ndarray, holdup_rel_std: float) -> np.ndarray:
+    """Prior uncertainty in the units an operator knows them: holdups to ``holdup_rel_std``
+    of their value, internal energies a quarter of that (a temperature is measured),
+    coolant outlet temperatures 0.5 degC, valve positions 0.5 % (their commands are known)."""
+    std = np.empty(NX)
+    for i, t in enumerate(tags.STATES):
+        if "holdup" in t.name:
+            std[i] = max(abs(x0[i]) * holdup_rel_std, 1e-3)
+        elif "internal_energy" in t.name:
+            std[i] = abs(x0[i]) * holdup_rel_std / 4
+        elif t.name.startswith("valve_"):
+            std[i] = 0.5
+        else:
+            std[i] = 0.5
+    return std
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The filter's output at one scan, by name."""
+
+    time_h: float
+    x: np.ndarray  # plant states (tags.STATES)
+    disturbances: dict[str, float]  # estimated entries of tags.DISTURBANCE_SIGNALS
+    pending_sample: np.ndarray  # analyzer samples drawn, not yet displayed (tags.ANALYZED)
+    shown_sample: np.ndarray
+    std: np.ndarray  # standard deviation of every augmented entry
+    projected: bool
+
+    def disturbance_vector(self) -> np.ndarray:
+        """tags.DISTURBANCE_SIGNALS with the estimates in place (for the what-if)."""
+        w = np.array(tags.DISTURBANCE_SIGNALS.base_vector())
+        for name, v in self.disturbances.items():
+            w[tags.DISTURBANCE_SIGNALS.index(name)] = v
+        return w
+
+
+class PlantEKF:
+    """EKF over the augmented state, one step per regulatory scan."""
+
+    def __init__(self, x0: np.ndarray | None = None, x0_rel_std: float = 0.02,
+                 state_noise_rel_per_sqrt_h: float = 1e-3) -> None:
+        self._jac, self._out, self._scan = _functions()
+        x0 = np.array(k.INITIAL_STATE if x0 is None else x0, float)
+        d0 = np.array([tags.DISTURBANCE_SIGNALS[s.signal].base_value for s in ESTIMATED_DISTURBANCES])
+        y0 = self._out(x0, d0)[0][0]
+        s0 = np.concatenate([x0, d0, y0[_ANALYZED], y0[_ANALYZED]])
+        std0 = np.concatenate([
+            _initial_state_std(x0, x0_rel_std), [s.initial_std for s in ESTIMATED_DISTURBANCES],
+            np.sqrt(_NOISE_VAR[_ANALYZED]) * 3, np.sqrt(_NOISE_VAR[_ANALYZED]) * 3])
+        self.filter = ExtendedKalmanFilter(dim_x=N, dim_z=len(_CONT))
+        self.filter.x = s0.copy()
+        self.filter.P = np.diag(std0**2)
+        self._q_x = (np.maximum(np.abs(x0), 1e-2) * state_noise_rel_per_sqrt_h) ** 2 * SCAN_H
+        self._q_d = np.array([s.walk_std_per_sqrt_h for s in ESTIMATED_DISTURBANCES]) ** 2 * SCAN_H
+        self._lo, self._hi = _bounds()
+        self.step = 0
+        self.projected = False
+
+    # -- prediction -----------------------------------------------------------------------
+    def predict(self, xmv: np.ndarray, gas_sample_offset: int | None, product_sample_offset: int | None) -> None:
+        """Through one scan (20 steps) with commanded valves ``xmv``; a sample drawn at
+        step offset j (1..20) of the scan moves pending -> shown and resamples pending."""
+        s, P = self.filter.x, self.filter.P
+        x, d = s[SLICE_X], s[SLICE_D]
+        j1 = self._jac(x, d, xmv)[0].T  # (50, 59) one-step Jacobian, [x, d] columns
+        m = np.eye(NX + ND)
+        m[:NX, :] = j1
+        powers = [np.eye(NX + ND)]
+        for _ in range(STEPS_PER_SCAN):
+            powers.append(powers[-1] @ m)
+        traj = self._scan(x, d, xmv)[0]  # (20, 50): states after each step
+        phi = np.eye(N)
+        phi[: NX + ND, : NX + ND] = powers[STEPS_PER_SCAN]
+        s_new = s.copy()
+        s_new[SLICE_X] = traj[-1]
+        for offset, group in ((gas_sample_offset, _GAS), (product_sample_offset, _PRODUCT)):
+            if offset is None:
+                continue
+            y_j, h_j = self._out(traj[offset - 1], d)
+            h_an = h_j.T[_ANALYZED[group]]  # rows for this analyzer, columns [x, d]
+            rows_p = NX + ND + group
+            rows_s = NX + ND + NA + group
+            phi[rows_s, :] = 0.0
+            phi[rows_s, NX + ND + group] = 1.0  # shown <- pending
+            phi[rows_p, :] = 0.0
+            phi[np.ix_(rows_p, np.arange(NX + ND))] = h_an @ powers[offset]
+            s_new[rows_s] = s[rows_p]
+            s_new[rows_p] = y_j[0][_ANALYZED[group]]
+        q = np.zeros(N)
+        q[SLICE_X] = self._q_x
+        q[SLICE_D] = self._q_d
+        self.filter.x = s_new
+        self.filter.P = phi @ P @ phi.T + np.diag(q)
+        self.step += STEPS_PER_SCAN
+
+    # -- update ---------------------------------------------------------------------------
+    def update(self, y: np.ndarray, new_gas: bool, new_product: bool) -> None:
+        """Continuous XMEAS always; analyzer values only when they are new."""
+        shown = np.concatenate([_GAS if new_gas else [], _PRODUCT if new_product else []]).astype(int)
+        x, d = self.filter.x[SLICE_X], self.filter.x[SLICE_D]
+        y_model, h_full = self._out(x, d)
+        h_full = h_full.T  # (41, 59)
+        n_meas = len(_CONT) + shown.size
+        H = np.zeros((n_meas, N))
+        H[: len(_CONT), : NX + ND] = h_full[_CONT]
+        H[len(_CONT) + np.arange(shown.size), NX + ND + NA + shown] = 1.0
+        predicted = np.concatenate([y_model[0][_CONT], self.filter.x[NX + ND + NA + shown]])
+        z = np.concatenate([y[_CONT], y[_ANALYZED[shown]]])
+        R = np.diag(np.concatenate([_NOISE_VAR[_CONT], _NOISE_VAR[_ANALYZED[shown]]]))
+        self.filter.dim_z = n_meas
+        self.filter.update(z, lambda _s: H, lambda _s: predicted, R=R)
+        self.filter.P = 0.5 * (self.filter.P + self.filter.P.T)
+        self._project()
+
+    def _project(self) -> None:
+        """Project an estimate outside its bounds onto them: min (s - s^)' P^-1 (s - s^)
+        subject to the bounds, solved by osqp in the whitened variable u (s = s^ + L u,
+        P = L L'), so that no inverse of the ill-conditioned covariance is formed."""
+        s = self.filter.x
+        self.projected = bool(np.any(s < self._lo) or np.any(s > self._hi))
+        if not self.projected:
+            return
+        P = self.filter.P
+        L = np.linalg.cholesky(P + np.eye(N) * 1e-12 * max(np.trace(P) / N, 1e-30))
+        rows = np.flatnonzero(np.isfinite(self._lo) | np.isfinite(self._hi))
+        lo = np.where(np.isfinite(self._lo[rows]), self._lo[rows] - s[rows], -np.inf)
+        hi = np.where(np.isfinite(self._hi[rows]), self._hi[rows] - s[rows], np.inf)
+        qp = osqp.OSQP()
+        qp.setup(P=sp.eye(N, format="csc"), q=np.zeros(N), A=sp.csc_matrix(L[rows]), l=lo, u=hi,
+                 verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000)
+        res = qp.solve()
+        if res.x is not None and np.all(np.isfinite(res.x)):
+            # the bounds hold to solver tolerance; clipping removes only that round-off
+            self.filter.x = np.clip(s + L @ res.x, self._lo, self._hi)
+
+    def estimate(self) -> Estimate:
+        s = self.filter.x
+        return Estimate(
+            time_h=self.step * STEP_H, x=s[SLICE_X].copy(),
+            disturbances={spec.signal: float(s[NX + i]) for i, spec in enumerate(ESTIMATED_DISTURBANCES)},
+            pending_sample=s[SLICE_PENDING].copy(), shown_sample=s[SLICE_SHOWN].copy(),
+            std=np.sqrt(np.clip(np.diag(self.filter.P), 0.0, None)), projected=self.projected,
+        )
+
+
+def filter_record(ekf: PlantEKF, steps: np.ndarray, y: np.ndarray, xmv: np.ndarray, gas_due: np.ndarray,
+                  product_due: np.ndarray) -> list[Estimate]:
+    """Run the filter over a recorded closed-loop stretch (rows per plant step, starting
+    at a scan boundary): predict with each scan's command, update at each scan's end.
+    The filter does not act on the plant, so filtering a record is the same as filtering
+    on line."""
+    out = []
+    first = int(steps[0]) - 1  # the record starts with the output of the step after ``first``
+    for i in range(steps.size // STEPS_PER_SCAN):
+        start = first + i * STEPS_PER_SCAN
+        rows = slice(i * STEPS_PER_SCAN, (i + 1) * STEPS_PER_SCAN)
+        offsets = np.arange(1, STEPS_PER_SCAN + 1)
+        gas = offsets[gas_due[start + offsets]]
+        prod = offsets[product_due[start + offsets]]
+        ekf.predict(xmv[rows][0], int(gas[0]) if gas.size else None, int(prod[0]) if prod.size else None)
+        ekf.update(y[rows][-1], gas.size > 0, prod.size > 0)
+        out.append(ekf.estimate())
+    return out
