@@ -20,6 +20,7 @@ import numpy as np
 
 from tep_casadi import constants as k
 from tep_casadi import tags
+from tep_casadi.disturbances import STEP_H
 
 SMOOTH_H = 0.1  # trailing boxcar applied to every residual (one gas-analyzer period)
 WINDOW_H = 4.0  # W: the trailing window of the statistics (issue)
@@ -91,20 +92,21 @@ def smoothed(h: History, raw: np.ndarray) -> np.ndarray:
     return _boxcar(raw, h.samples(SMOOTH_H))
 
 
-def balance(h: History, volume_m3: np.ndarray, net_inflow_m3_h: np.ndarray) -> np.ndarray:
-    """dV/dt - net inflow, m3/h, matched in time: the volume is averaged over SMOOTH_H and
-    differenced over SMOOTH_H, which equals the derivative filtered by a triangle of width
-    2 SMOOTH_H; the flows are filtered by the same triangle (the boxcar applied twice)."""
+def balance(h: History, holdup: np.ndarray, net_inflow_per_h: np.ndarray) -> np.ndarray:
+    """d(holdup)/dt - net inflow (m3 and m3/h, or kscm and kscmh), matched in time: the
+    holdup is averaged over SMOOTH_H and differenced over SMOOTH_H, which is its derivative
+    filtered by a triangle of width 2 SMOOTH_H; the flows get the same triangle (the boxcar
+    twice), so an exact balance gives a zero residual however the flows move."""
     n = h.samples(SMOOTH_H)
-    v = _boxcar(volume_m3, n)
+    v = _boxcar(holdup, n)
     dvdt = (v - _lagged(v, n)) / (n * h.dt_h)
-    f = _boxcar(np.nan_to_num(_boxcar(net_inflow_m3_h, n)), n)
+    f = _boxcar(np.nan_to_num(_boxcar(net_inflow_per_h, n)), n)  # the leading NaNs would poison the cumsum
     f[: 2 * n - 2] = np.nan
     return dvdt - f
 
 
 # --- Kernel conversions (tefunc "Setting of Measured Values") ----------------------------------
-def _feed_full_scale(xmv_name: str) -> float:
+def feed_full_scale(xmv_name: str) -> float:
     """Flow at 100 % valve in the XMEAS unit, from vrng and the kernel's XMEAS formulas."""
     vrng = k.VALVE_RANGE[tags.XMV.index(xmv_name)]  # lb-mol/h
     if xmv_name in ("a_feed_flow", "a_c_feed_flow"):
@@ -185,7 +187,7 @@ def _feed_header(h: History) -> np.ndarray:
 
 
 def _valve_check(xmeas_name: str, xmv_name: str) -> Callable[[History], np.ndarray]:
-    scale = _feed_full_scale(xmv_name) / 100.0
+    scale = feed_full_scale(xmv_name) / 100.0
 
     def residual(h: History) -> np.ndarray:
         return smoothed(h, h.xmeas(xmeas_name) - scale * h.valve_pct(xmv_name))
@@ -436,6 +438,4 @@ class ResidualMonitor:
 
     def evaluate_record(self, record) -> ResidualReport:
         """Convenience for a closed-loop ``ScanRecord`` (steps, y, xmv per 1.8-s step)."""
-        from tep_casadi.disturbances import STEP_H
-
         return self.evaluate(record.steps * STEP_H, record.y, record.xmv)

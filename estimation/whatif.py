@@ -20,6 +20,7 @@ from tep_casadi.disturbances import STEP_H
 from tep_casadi.regulatory.actions import Action, apply
 from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator, ScanRecord
 from tep_casadi.regulatory.controller import Configuration
+from tep_casadi.plant import Trip
 from tep_casadi.simulator import PlantSimulator, PlantState
 
 # Hard limits as margins (limit - value, or value - limit), in the limit's unit
@@ -84,11 +85,29 @@ def roll_out(loop: ClosedLoopSimulator, action: Action | None, horizon_h: float)
     return outcome(loop, rec, start)
 
 
+def shadow_loop(start: PlantState, controller: np.ndarray, setpoints: np.ndarray, horizon_h: float,
+                w_held: np.ndarray | None = None) -> ClosedLoopSimulator:
+    """The regulatory layer (its own exact state) around a shadow plant from ``start``."""
+    shadow = PlantSimulator.shadow(start, horizon_h, w_held)
+    return ClosedLoopSimulator(horizon_h=horizon_h, configuration=Configuration(False, False), setpoints=setpoints,
+                               plant=shadow, controller=controller)
+
+
 def predict(estimate: PlantState, controller: np.ndarray, setpoints: np.ndarray, action: Action | None,
             horizon_h: float = DEFAULT_HORIZON_H, w_held: np.ndarray | None = None) -> Outcome:
     """The nominal closed loop from ``estimate`` (disturbances held at ``w_held``; None =
     nominal) under ``action`` for ``horizon_h`` hours."""
-    shadow = PlantSimulator.shadow(estimate, horizon_h, w_held)
-    loop = ClosedLoopSimulator(horizon_h=horizon_h, configuration=Configuration(False, False), setpoints=setpoints,
-                               plant=shadow, controller=controller)
-    return roll_out(loop, action, horizon_h)
+    return roll_out(shadow_loop(estimate, controller, setpoints, horizon_h, w_held), action, horizon_h)
+
+
+def state_from_estimate(est, step: int, y_now: np.ndarray, xmv_now: np.ndarray) -> PlantState:
+    """A plant state for the shadow from an EKF estimate: the estimated states and
+    analyzer samples, the valve commands in force, and the measurement the controller
+    sees now (it is what the real controller acts on at the next scan)."""
+    from tep_casadi.plant import build
+
+    x = np.asarray(est.x, float)
+    true = np.array(build().outputs(x, est.disturbance_vector())[1]).ravel()
+    return PlantState(step=step, x=x, vcv=np.asarray(xmv_now, float).copy(), an_held=est.shown_sample.copy(),
+                      an_sample=est.pending_sample.copy(), trip=Trip.NONE, trip_step=None,
+                      y=np.asarray(y_now, float).copy(), true=true)

@@ -17,7 +17,7 @@ from tep_casadi.regulatory.controller import REFERENCE
 
 from estimation.residuals import (
     GUARD_H, KSCMH_PER_KG_H_D, KSCMH_PER_KG_H_E, RESIDUALS, History, ResidualMonitor, _boxcar,
-    _feed_full_scale, separator_volume_m3, stripper_volume_m3, trailing_statistics,
+    feed_full_scale, separator_volume_m3, stripper_volume_m3, trailing_statistics,
 )
 
 EXACT = tuple(s.name for s in RESIDUALS if s.exclude_flagged)  # the coupled-instrument relations
@@ -59,10 +59,10 @@ def test_conversions_follow_the_kernel():
     # full-scale flows of Downs and Vogel Table 3, recovered from vrng and the XMEAS formulas
     for xmv, xmeas in (("a_feed_flow", "a_feed"), ("d_feed_flow", "d_feed"), ("e_feed_flow", "e_feed"),
                        ("a_c_feed_flow", "a_c_feed")):
-        assert _feed_full_scale(xmv) == pytest.approx(tags.XMEAS[xmeas].range_high, rel=1e-3)
+        assert feed_full_scale(xmv) == pytest.approx(tags.XMEAS[xmeas].range_high, rel=1e-3)
     # kg/h -> kscmh: 400 lb-mol/h of D (E) at full scale
-    assert KSCMH_PER_KG_H_D * _feed_full_scale("d_feed_flow") == pytest.approx(400 * k.KSCMH_PER_LBMOL_H, rel=1e-12)
-    assert KSCMH_PER_KG_H_E * _feed_full_scale("e_feed_flow") == pytest.approx(400 * k.KSCMH_PER_LBMOL_H, rel=1e-12)
+    assert KSCMH_PER_KG_H_D * feed_full_scale("d_feed_flow") == pytest.approx(400 * k.KSCMH_PER_LBMOL_H, rel=1e-12)
+    assert KSCMH_PER_KG_H_E * feed_full_scale("e_feed_flow") == pytest.approx(400 * k.KSCMH_PER_LBMOL_H, rel=1e-12)
     for v in (1.0, 4.5, 8.0):
         assert stripper_volume_m3(np.array(k.stripper_level_pct(v))) == pytest.approx(v, rel=1e-12)
         assert separator_volume_m3(np.array(k.separator_level_pct(v))) == pytest.approx(v, rel=1e-12)
@@ -104,7 +104,8 @@ def _synthetic(hours: float = 48.0, seed: int = 3) -> History:
     y = np.array(tags.XMEAS.base_vector()) + rng.standard_normal((n, len(tags.XMEAS))) * np.array(k.XMEAS_NOISE_STD)
     xmv = np.tile(tags.XMV.base_vector(), (n, 1))
     ia = tags.XMEAS.index("a_feed")
-    y[:, ia] += _feed_full_scale("a_feed_flow") / 100 * xmv[0, tags.XMV.index("a_feed_flow")] - tags.XMEAS["a_feed"].base_value
+    consistent = feed_full_scale("a_feed_flow") / 100 * xmv[0, tags.XMV.index("a_feed_flow")]
+    y[:, ia] += consistent - tags.XMEAS["a_feed"].base_value
     return History(np.arange(1, n + 1) * STEP_H, y, xmv)
 
 
@@ -146,9 +147,9 @@ def test_a_step_in_one_instrument_is_flagged():
     for name in ("d_feed_valve", "e_feed_valve", "a_c_feed_valve", "stripper_balance", "steam_valve"):
         assert rep.flag_rate(onset)[name] < BASE_RATE_MAX, name
     latest = {f.name: f for f in rep.latest()}
-    assert "a_feed_valve" in latest
-    assert latest["a_feed_valve"].z < -100 and latest["a_feed_valve"].flagged_for_h == pytest.approx(48 - onset, abs=0.02)
-    assert latest["a_feed_valve"].value == pytest.approx(-0.2, rel=0.01)
+    a_flag = latest["a_feed_valve"]
+    assert a_flag.z < -100 and a_flag.flagged_for_h == pytest.approx(48 - onset, abs=0.02)
+    assert a_flag.value == pytest.approx(-0.2, rel=0.01)
 
 
 def test_history_is_checked_and_short_histories_are_quiet():
