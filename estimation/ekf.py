@@ -75,6 +75,7 @@ _ANALYZED = np.array([tags.XMEAS.index(n) for n in tags.ANALYZED])
 _GAS = np.arange(len(tags.GAS_ANALYZER))  # positions within the analyzed block
 _PRODUCT = np.arange(len(tags.GAS_ANALYZER), NA)
 _NOISE_VAR = np.array(k.XMEAS_NOISE_STD) ** 2
+_SAMPLE_REGULARIZATION = 1e-8
 
 
 def _w_of(d):
@@ -184,9 +185,11 @@ class PlantEKF:
         j1 = self._jac(x, d, xmv)[0].T  # (50, 59) one-step Jacobian, [x, d] columns
         m = np.eye(NX + ND)
         m[:NX, :] = j1
-        powers = [np.eye(NX + ND)]
-        for _ in range(STEPS_PER_SCAN):
-            powers.append(powers[-1] @ m)
+        powers = {0: np.eye(NX + ND), 1: m}
+        needed = {STEPS_PER_SCAN} | {o for o in (gas_sample_offset, product_sample_offset) if o}
+        for p in sorted(needed):  # by squaring (the scan's transition needs only these powers)
+            if p not in powers:
+                powers[p] = np.linalg.matrix_power(m, p)
         traj = self._scan(x, d, xmv)[0]  # (20, 50): states after each step
         phi = np.eye(N)
         phi[: NX + ND, : NX + ND] = powers[STEPS_PER_SCAN]
@@ -208,6 +211,11 @@ class PlantEKF:
         q = np.zeros(N)
         q[SLICE_X] = self._q_x
         q[SLICE_D] = self._q_d
+        # a fresh sample is an exact function of the state; a variance of 1e-8 (mol%)^2
+        # keeps the covariance positive definite instead of singular in that direction
+        for offset, group in ((gas_sample_offset, _GAS), (product_sample_offset, _PRODUCT)):
+            if offset is not None:
+                q[NX + ND + group] = _SAMPLE_REGULARIZATION
         self.filter.x = s_new
         self.filter.P = phi @ P @ phi.T + np.diag(q)
         self.step += STEPS_PER_SCAN
@@ -234,23 +242,35 @@ class PlantEKF:
     def _project(self) -> None:
         """Project an estimate outside its bounds onto them: min (s - s^)' P^-1 (s - s^)
         subject to the bounds, solved by osqp in the whitened variable u (s = s^ + L u,
-        P = L L'), so that no inverse of the ill-conditioned covariance is formed."""
+        P = L L'), so that no inverse of the ill-conditioned covariance is formed. Only
+        the violated bounds enter the QP; if the projected point violates another bound,
+        it joins and the QP is solved again (an active-set outer loop, rarely needed)."""
         s = self.filter.x
-        self.projected = bool(np.any(s < self._lo) or np.any(s > self._hi))
+        violated = (s < self._lo) | (s > self._hi)
+        self.projected = bool(violated.any())
         if not self.projected:
             return
         P = self.filter.P
         L = np.linalg.cholesky(P + np.eye(N) * 1e-12 * max(np.trace(P) / N, 1e-30))
-        rows = np.flatnonzero(np.isfinite(self._lo) | np.isfinite(self._hi))
-        lo = np.where(np.isfinite(self._lo[rows]), self._lo[rows] - s[rows], -np.inf)
-        hi = np.where(np.isfinite(self._hi[rows]), self._hi[rows] - s[rows], np.inf)
-        qp = osqp.OSQP()
-        qp.setup(P=sp.eye(N, format="csc"), q=np.zeros(N), A=sp.csc_matrix(L[rows]), l=lo, u=hi,
-                 verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000)
-        res = qp.solve()
-        if res.x is not None and np.all(np.isfinite(res.x)):
-            # the bounds hold to solver tolerance; clipping removes only that round-off
-            self.filter.x = np.clip(s + L @ res.x, self._lo, self._hi)
+        rows = np.flatnonzero(violated)
+        for _ in range(6):
+            lo = np.where(np.isfinite(self._lo[rows]), self._lo[rows] - s[rows], -np.inf)
+            hi = np.where(np.isfinite(self._hi[rows]), self._hi[rows] - s[rows], np.inf)
+            qp = osqp.OSQP()
+            qp.setup(P=sp.eye(N, format="csc"), q=np.zeros(N), A=sp.csc_matrix(L[rows]), l=lo, u=hi,
+                     verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000)
+            res = qp.solve(raise_error=False)
+            if res.x is None or not np.all(np.isfinite(res.x)):
+                return
+            candidate = s + L @ res.x
+            tol = 1e-9 * np.maximum(1.0, np.abs(candidate))
+            new = np.flatnonzero(((candidate < self._lo - tol) | (candidate > self._hi + tol)) & ~np.isin(
+                np.arange(N), rows))
+            if new.size == 0:
+                break
+            rows = np.union1d(rows, new)
+        # the bounds hold to solver tolerance; clipping removes only that round-off
+        self.filter.x = np.clip(candidate, self._lo, self._hi)
 
     def estimate(self) -> Estimate:
         s = self.filter.x

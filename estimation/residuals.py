@@ -226,6 +226,8 @@ def _compressor_work(h: History) -> np.ndarray:
 class ResidualSpec:
     """One consistency residual: what it checks, its unit, the tags it reads and how.
 
+    ``xmeas[0]`` is the instrument in the residual's unit (its span sets the sigma floor).
+
     ``exclude_flagged``: True for exact relations with a physical zero (coupled
     instruments): flagged samples are kept out of the statistics, so a persistent
     inconsistency stays flagged. False for balances with an unmeasured, operating-point
@@ -263,8 +265,7 @@ RESIDUALS: tuple[ResidualSpec, ...] = (
     ResidualSpec("feed_header", "Header vapour: dn/dt - (A + D + E + A/C feeds + recycle - reactor feed); "
                  "offset = vapour stripped from the separator underflow", "kscmh",
                  ("reactor_feed_rate", "a_feed", "d_feed", "e_feed", "a_c_feed", "recycle_flow", "stripper_pressure"),
-                 (),
-                 _feed_header, False),
+                 (), _feed_header, False),
     ResidualSpec("a_feed_valve", "A feed flow - valve x 1.017 kscmh", "kscmh",
                  ("a_feed",), ("a_feed_flow",), _valve_check("a_feed", "a_feed_flow"), True),
     ResidualSpec("d_feed_valve", "D feed flow - valve x 5811 kg/h", "kg/h",

@@ -220,4 +220,4 @@ def test_idv6_flags_the_a_feed_check_persistently(idv6_report, capsys):
     for name in ("d_feed_valve", "e_feed_valve", "a_c_feed_valve", "steam_valve", "recycle_compressor",
                  "compressor_work"):
         assert _runs_h(rep.flagged[:, rep.column(name)]).max(initial=0.0) < SUSTAINED_H, name
-    assert set(EXACT) >= {"a_feed_valve"}
+    assert "a_feed_valve" in EXACT  # persistent because its baseline leaves flagged samples out
