@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 
 from pydantic import ValidationError
 
@@ -74,7 +73,7 @@ def _cmd_whatif(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = bench_cli.build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    sub = plant_cli.subcommands(parser)
     wi = sub.add_parser("whatif", help="predict an action from the estimate; compare with the true plant")
     wi.add_argument("--scenario", required=True)
     wi.add_argument("--seed", default="1")
@@ -87,11 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        return plant_cli.main(argv, build_parser())
-    except bench_cli.CampaignError as exc:
-        print(f"tep-asm: error: {exc}", file=sys.stderr)
-        return plant_cli.EXIT_BAD_INPUT
+    return plant_cli.main(argv, build_parser(), bad_input=(bench_cli.CampaignError,))
 
 
 if __name__ == "__main__":

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -63,7 +62,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = plant_cli.build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    sub = plant_cli.subcommands(parser)
     cal = sub.add_parser("calibrate", help="run every (scenario, seed) under baseline and reference; check classes")
     cal.add_argument("--suite", default=str(BENCHMARK), help="suite JSON (default: the frozen benchmark)")
     cal.add_argument("--workers", type=int, default=2)
@@ -88,11 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        return plant_cli.main(argv, build_parser())
-    except CampaignError as exc:
-        print(f"tep-asm: error: {exc}", file=sys.stderr)
-        return plant_cli.EXIT_BAD_INPUT
+    return plant_cli.main(argv, build_parser(), bad_input=(CampaignError,))
 
 
 if __name__ == "__main__":

@@ -282,12 +282,20 @@ def add_plant_commands(sub) -> None:
     bench.set_defaults(func=_cmd_bench)
 
 
-def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
+def subcommands(parser: argparse.ArgumentParser):
+    """The parser's sub-command table, for higher layers to add their commands to."""
+    return next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+
+
+def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None,
+         bad_input: tuple[type[Exception], ...] = ()) -> int:
+    """Run a command; ``BadInput`` and the layers' own refusals (``bad_input``) print one
+    line and exit 2."""
     parser = parser or build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except BadInput as exc:
+    except (BadInput, *bad_input) as exc:
         print(f"tep-asm {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except NonFiniteStateError as exc:

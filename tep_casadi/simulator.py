@@ -19,7 +19,7 @@ from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.analyzers import sample_schedule
 from tep_casadi.codegen import BufferedFunction, compile_function
-from tep_casadi.disturbances import STEP_H, DisturbanceRealization, IdvSchedule, stage_times_h
+from tep_casadi.disturbances import STEP_H, DisturbanceRealization, IdvSchedule
 from tep_casadi.msflag import DEFAULT_MSFLAG, MSFlag
 from tep_casadi.noise import MeasurementNoise, NoiseBlock
 from tep_casadi.plant import NT, NU, NY, PlantFunctions, Trip, build, chunk

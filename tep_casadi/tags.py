@@ -276,7 +276,6 @@ def _true_output_rows() -> list[tuple]:
            for i, (n, u, d, b, lo, hi) in enumerate(rows)]
     more = []
     for c in "acdefgh":
-        j = "abcdefgh".index(c)
         more.append((f"reactor_rate_{c}", "kmol/h", f"Net reaction rate of {c.upper()} in the reactor (xmeasmonitor)"))
     for c in _COMPONENTS:
         more.append((f"reactor_partial_pressure_{c}", "kPa abs", f"Reactor partial pressure of {c.upper()} (xmeasmonitor)"))

@@ -2,7 +2,6 @@
 
 import subprocess
 import sys
-import warnings
 
 import casadi as ca
 import numpy as np

@@ -5,7 +5,6 @@ import pytest
 
 from tep_casadi import tags
 from tep_casadi.linearize import base_point, linearize, step_jacobian
-from tep_casadi.msflag import DEFAULT_MSFLAG
 from tep_casadi.plant import build
 
 F = build()
