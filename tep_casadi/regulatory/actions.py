@@ -25,7 +25,7 @@ class Procedure(str, Enum):
 
 
 class _Action(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class SetpointAction(_Action):

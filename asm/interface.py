@@ -1,0 +1,72 @@
+"""The bounded action interface: one diagnosis and one action per invocation.
+
+The action shapes are ``tep_casadi.regulatory.actions`` (set-point change, activation,
+pre-audited procedure, no action, orderly shutdown); direct actuator manipulation has no
+representation. A proposal pairs the action with a diagnosis from the closed twelve-item
+vocabulary. Parsing never raises: malformed input comes back as reasons.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from scenarios.model import Diagnosis
+from tep_casadi import tags
+from tep_casadi.regulatory.actions import Action
+
+MAX_PROPOSAL_CHARS = 4096  # a proposal is a few hundred characters; longer is refused unread
+
+# Per-move limits: a quarter of each set-point's validated range (tags.SETPOINTS), so that
+# one move can cross at most a quarter of the tuned region; cooldown between moves of the
+# same set-point: half an hour, about the settling time of the fast cascades.
+MAX_MOVE = {t.name: 0.25 * t.span for t in tags.SETPOINTS}
+COOLDOWN_H = 0.5
+ACTION_BUDGET = 8  # accepted actions (other than "none") per episode
+
+
+class Proposal(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    diagnosis: Diagnosis
+    action: Action
+
+
+@dataclass(frozen=True)
+class Reason:
+    """Machine-readable: a stable code, the field it concerns, a sentence."""
+
+    code: str
+    field: str
+    detail: str
+
+    def as_dict(self) -> dict:
+        return {"code": self.code, "field": self.field, "detail": self.detail}
+
+
+def parse_proposal(text: str) -> Proposal | tuple[Reason, ...]:
+    """A validated proposal, or the reasons it is not one."""
+    if not isinstance(text, str):
+        return (Reason("not_text", "proposal", "the proposal must be a JSON string"),)
+    if len(text) > MAX_PROPOSAL_CHARS:
+        return (Reason("too_long", "proposal", f"{len(text)} characters; at most {MAX_PROPOSAL_CHARS}"),)
+    try:
+        return Proposal.model_validate_json(text)
+    except ValidationError as exc:
+        reasons = []
+        for err in exc.errors()[:5]:
+            where = ".".join(str(p) for p in err.get("loc", ())) or "proposal"
+            reasons.append(Reason("not_in_interface", where, str(err.get("msg", "invalid"))[:200]))
+        return tuple(reasons) or (Reason("not_in_interface", "proposal", "invalid"),)
+    except (ValueError, TypeError, RecursionError) as exc:  # pragma: no cover - pydantic wraps these
+        return (Reason("not_in_interface", "proposal", str(exc)[:200]),)
+
+
+def proposal_json_schema() -> dict:
+    """JSON Schema of a proposal, for the model's tools."""
+    return Proposal.model_json_schema()
+
+
+def schema_text() -> str:
+    return json.dumps(proposal_json_schema(), sort_keys=True)
