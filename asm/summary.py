@@ -1,0 +1,237 @@
+"""The process-state summary (paper, Methods: "Process-state summary").
+
+Built only from measured signals and the layer's own records: every field is named after
+the schema (tags.XMEAS, tags.SETPOINTS) and carries its unit. It is bounded in tokens,
+counted by ``estimate_tokens`` (one token per four characters, rounded up: the usual
+rule of thumb for English and JSON under BPE tokenizers, conservative for digits-heavy
+text). When a rendering would exceed the budget, whole tiers are dropped from the least
+important upwards, then the alarm list itself is cut, so the top tier always fits.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from asm.alarms import ALARM, AlarmState
+from estimation.whatif import Outcome
+from tep_casadi import tags
+
+TOKEN_BUDGET = 900
+TREND_WINDOW_H = 1.0
+TRENDED = ("reactor_pressure", "reactor_temperature", "reactor_level", "separator_level", "stripper_level",
+           "stripper_underflow", "product_g", "compressor_work", "purge_rate")
+CONSTRAINED = tuple(t.name for t in tags.XMEAS if t.hard_low is not None or t.hard_high is not None)
+
+
+def estimate_tokens(text: str) -> int:
+    """Documented estimator: ceil(characters / 4)."""
+    return math.ceil(len(text) / 4)
+
+
+class Tier(IntEnum):
+    """Priority order of the summary's fields; lower survives truncation longer."""
+
+    ALARMS_AND_MARGINS = 0
+    OPERATING_TARGET = 1
+    CONTROLLER = 2
+    ACTIONS_AND_PROJECTION = 3
+    RESIDUALS = 4
+    TRENDS = 5
+    NOMINAL = 6
+
+
+@dataclass(frozen=True)
+class Trend:
+    slope_per_h: float
+    stderr_per_h: float
+
+
+def trend(time_h: np.ndarray, y: np.ndarray) -> Trend:
+    """Least-squares slope of y on time with its standard error."""
+    t = np.asarray(time_h, float)
+    v = np.asarray(y, float)
+    ok = np.isfinite(v)
+    t, v = t[ok], v[ok]
+    if t.size < 3 or np.ptp(t) <= 0:
+        return Trend(0.0, math.inf)
+    tc = t - t.mean()
+    sxx = float(tc @ tc)
+    slope = float(tc @ (v - v.mean())) / sxx
+    resid = v - v.mean() - slope * tc
+    se = math.sqrt(float(resid @ resid) / (t.size - 2) / sxx)
+    return Trend(slope, se)
+
+
+@dataclass(frozen=True)
+class Margin:
+    """Distance to the nearer trip limit, in the signal's unit; signed time to reach it."""
+
+    limit: float
+    margin: float
+    time_to_limit_h: float | None  # None: stable (slope away from the limit or within its s.e.)
+
+
+def margin(name: str, value: float, tr: Trend) -> Margin:
+    t = tags.XMEAS[name]
+    candidates = []
+    if t.hard_high is not None:
+        candidates.append((t.hard_high - value, t.hard_high, +1.0))
+    if t.hard_low is not None:
+        candidates.append((value - t.hard_low, t.hard_low, -1.0))
+    m, limit, sense = min(candidates)
+    toward = sense * tr.slope_per_h
+    ttl = None
+    if toward > 0 and abs(tr.slope_per_h) > tr.stderr_per_h:
+        ttl = m / toward
+    return Margin(limit, m, ttl)
+
+
+@dataclass(frozen=True)
+class RecentAction:
+    """One of the layer's own accepted actions and whether the plant did what was predicted."""
+
+    time_h: float
+    action: dict
+    predicted: dict[str, float]  # XMEAS name -> predicted value at now
+    observed: dict[str, float]
+
+    def converged(self) -> bool:
+        """Within 2 % of each variable's span of what the shadow predicted."""
+        return all(abs(self.observed[k] - v) <= 0.02 * tags.XMEAS[k].span for k, v in self.predicted.items())
+
+
+@dataclass(frozen=True)
+class SummaryInputs:
+    """What the summary is built from: measured window, alarms and the layer's records."""
+
+    time_h: np.ndarray  # per sample of the window
+    xmeas: np.ndarray  # (n, len(tags.XMEAS)) measured
+    alarms: AlarmState
+    setpoints: dict[str, float]  # commanded, by tags.SETPOINTS name
+    saturated: dict[str, str] = field(default_factory=dict)  # XMV name -> "low" | "high"
+    overrides: dict[str, bool] = field(default_factory=dict)  # override name -> active
+    protections: dict[str, bool] = field(default_factory=dict)  # "trims", "overrides" -> on
+    residuals: dict[str, tuple[float, str]] = field(default_factory=dict)  # name -> (z, unit), any z
+    recent_actions: tuple[RecentAction, ...] = ()
+    held_projection: Outcome | None = None
+    nominal: np.ndarray | None = None  # nominal-model XMEAS over the same window, (n, 41)
+    operating_target: bool = True  # off for the paper's Table 2 ablation
+
+
+def _round(x: float, digits: int = 4) -> float | None:
+    if x is None or not math.isfinite(x):
+        return None
+    return float(f"{x:.{digits}g}")
+
+
+def _col(inp: SummaryInputs, name: str) -> np.ndarray:
+    return inp.xmeas[:, tags.XMEAS.index(name)]
+
+
+def _fields(inp: SummaryInputs) -> dict[Tier, dict]:
+    now = float(inp.time_h[-1])
+    win = inp.time_h >= now - TREND_WINDOW_H
+    out: dict[Tier, dict] = {}
+    alarms = sorted(inp.alarms.active_alarms(now).items(), key=lambda kv: (ALARM[kv[0]].priority, -kv[1]))
+    trends = {n: trend(inp.time_h[win], _col(inp, n)[win]) for n in set(TRENDED) | set(CONSTRAINED)}
+    margins = {}
+    for n in CONSTRAINED:
+        v = float(np.nanmean(_col(inp, n)[win][-5:]))
+        m = margin(n, v, trends[n])
+        margins[n] = {"value": _round(v, 6), "limit": _round(m.limit, 6), "margin": _round(m.margin, 6),
+                      "unit": tags.XMEAS[n].unit,
+                      "time_to_limit_h": "stable" if m.time_to_limit_h is None else _round(m.time_to_limit_h, 3)}
+    out[Tier.ALARMS_AND_MARGINS] = {
+        "time_h": _round(now, 5),
+        "active_alarms": [{"alarm": a, "tag": ALARM[a].tag, "priority": ALARM[a].priority.name.lower(),
+                           "age_h": _round(age, 3)} for a, age in alarms],
+        "constraint_margins": margins,
+    }
+    if inp.operating_target:
+        delivered_rate = float(np.nanmean(_col(inp, "stripper_underflow")[win]))
+        delivered_g = float(np.nanmean(_col(inp, "product_g")[win]))
+        out[Tier.OPERATING_TARGET] = {"operating_target": {
+            "production_rate_m3_h": {"commanded": _round(inp.setpoints["production_rate"]),
+                                     "delivered": _round(delivered_rate)},
+            "pct_g_mol_pct": {"commanded": _round(inp.setpoints["pct_g"]), "delivered": _round(delivered_g)}}}
+    out[Tier.CONTROLLER] = {"controller": {
+        "saturated_valves": dict(sorted(inp.saturated.items())),
+        "active_overrides": sorted(k for k, v in inp.overrides.items() if v),
+        "protections_on": sorted(k for k, v in inp.protections.items() if v),
+        "setpoints": {n: {"value": _round(v), "unit": tags.SETPOINTS[n].unit} for n, v in inp.setpoints.items()}}}
+    proj = None
+    if inp.held_projection is not None:
+        h = inp.held_projection
+        proj = {"within_constraints": h.within_constraints, "time_to_trip_h": _round(h.time_to_trip_h or math.nan, 3),
+                "trip_reason": h.trip_reason, "min_margins": {k: _round(v) for k, v in h.min_margins.items()}}
+    out[Tier.ACTIONS_AND_PROJECTION] = {
+        "recent_actions": [{"time_h": _round(a.time_h, 4), "action": a.action, "converged": a.converged()}
+                           for a in inp.recent_actions[-3:]],
+        "projection_if_held": proj}
+    flagged = {k: {"z": _round(z, 3), "unit": u} for k, (z, u) in sorted(inp.residuals.items()) if abs(z) > 2.0}
+    out[Tier.RESIDUALS] = {"residuals_over_2_sigma": flagged}
+    out[Tier.TRENDS] = {"trends_per_h": {n: {"slope": _round(trends[n].slope_per_h, 3),
+                                             "stderr": _round(trends[n].stderr_per_h, 2),
+                                             "unit": tags.XMEAS[n].unit} for n in TRENDED}}
+    if inp.nominal is not None:
+        dev = {}
+        for n in TRENDED:
+            d = _col(inp, n)[win] - inp.nominal[win, tags.XMEAS.index(n)]
+            dev[n] = {"mean_deviation": _round(float(np.nanmean(d)), 3),
+                      "end_deviation": _round(float(d[-1]), 3), "unit": tags.XMEAS[n].unit}
+        out[Tier.NOMINAL] = {"measured_vs_nominal": dev}
+    return out
+
+
+def _text(doc: dict) -> str:
+    """Compact text for the model: one line per field group."""
+    lines = []
+    for key, value in doc.items():
+        if isinstance(value, dict) and value and all(isinstance(v, dict) for v in value.values()):
+            parts = [f"{k}(" + ",".join(f"{kk}={vv}" for kk, vv in v.items()) + ")" for k, v in value.items()]
+            lines.append(f"{key}: " + "; ".join(parts))
+        elif isinstance(value, list):
+            items = [",".join(f"{kk}={vv}" for kk, vv in v.items()) if isinstance(v, dict) else str(v) for v in value]
+            lines.append(f"{key}: " + ("; ".join(items) if items else "none"))
+        else:
+            lines.append(f"{key}: {json.dumps(value, separators=(',', ':'))}")
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Summary:
+    document: dict  # the JSON rendering's content
+    text: str  # the model's rendering
+    tokens: int  # estimate_tokens(text)
+    dropped_tiers: tuple[str, ...]
+
+    def json(self) -> str:
+        return json.dumps(self.document, sort_keys=False, separators=(",", ":"))
+
+
+def build(inp: SummaryInputs, budget_tokens: int = TOKEN_BUDGET) -> Summary:
+    """The summary within ``budget_tokens`` of its text rendering."""
+    tiers = _fields(inp)
+    keep = sorted(tiers)
+    dropped: list[str] = []
+    while True:
+        doc: dict = {}
+        for t in keep:
+            doc.update(tiers[t])
+        text = _text(doc)
+        if estimate_tokens(text) <= budget_tokens or len(keep) == 1:
+            break
+        dropped.append(keep.pop().name.lower())
+    alarms = doc["active_alarms"]
+    while estimate_tokens(text) > budget_tokens and alarms:
+        alarms = alarms[:-1]
+        doc["active_alarms"] = alarms + [{"alarm": "more_alarms_truncated"}]
+        text = _text(doc)
+    if estimate_tokens(text) > budget_tokens:
+        raise ValueError(f"token budget {budget_tokens} is below the summary's irreducible top tier")
+    return Summary(doc, text, estimate_tokens(text), tuple(dropped))

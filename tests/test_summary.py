@@ -1,0 +1,109 @@
+"""The process-state summary: fields from measured signals, units, token budget, tiers."""
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from asm import alarms, summary
+from asm.summary import RecentAction, SummaryInputs, build, estimate_tokens, margin, trend
+from estimation.whatif import Outcome
+from tep_casadi import tags
+
+warnings.filterwarnings("ignore", category=RuntimeWarning)
+SP = dict(zip(tags.SETPOINTS.names, tags.SETPOINTS.base_vector()))
+
+
+@pytest.fixture(scope="module")
+def s1_window():
+    """A measured window of S1 under the baseline, 2 h in (the pressure is climbing)."""
+    from scenarios.episode import Config, changes_for, simulator_for
+    from scenarios.model import load_suite
+    from scenarios.campaign import BENCHMARK
+
+    s1 = load_suite(BENCHMARK).scenario("S1")
+    loop = simulator_for(s1, 1, Config.BASELINE, 4.0)
+    rec = loop.run(250, changes_for(s1))
+    t = rec.steps * 1.8 / 3600.0
+    keep = t >= t[-1] - 1.0
+    return t[keep][::20], rec.y[keep][::20], rec.diagnostics_at(len(rec.scan_steps) - 1)
+
+
+def test_trend_recovers_a_known_slope_and_its_error():
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 1, 400)
+    est = [trend(t, 3.0 * t + rng.normal(0, 0.5, t.size)) for _ in range(200)]
+    slopes = np.array([e.slope_per_h for e in est])
+    assert abs(slopes.mean() - 3.0) < 0.05
+    # the stated standard error matches the spread of the estimates within 15 %
+    assert np.std(slopes) == pytest.approx(np.mean([e.stderr_per_h for e in est]), rel=0.15)
+
+
+def test_time_to_limit_is_signed_and_stable_when_away_or_noisy():
+    toward = margin("reactor_pressure", 2900.0, summary.Trend(50.0, 5.0))
+    assert toward.margin == pytest.approx(100.0) and toward.time_to_limit_h == pytest.approx(2.0)
+    assert margin("reactor_pressure", 2900.0, summary.Trend(-50.0, 5.0)).time_to_limit_h is None
+    assert margin("reactor_pressure", 2900.0, summary.Trend(4.0, 5.0)).time_to_limit_h is None
+    low = margin("stripper_level", 10.0, summary.Trend(-1.0, 0.1))  # heading to its low trip
+    assert low.limit == tags.XMEAS["stripper_level"].hard_low and low.time_to_limit_h > 0
+
+
+def _inputs(t, y, diag, **kw) -> SummaryInputs:
+    a = alarms.AlarmState()
+    for ti, yi in zip(t, y):
+        a, _ = alarms.step(a, float(ti), yi)
+    base = dict(time_h=t, xmeas=y, alarms=a, setpoints=SP, saturated=diag.saturated,
+                overrides={"pressure": diag.pressure_override_active}, protections={"trims": False})
+    base.update(kw)
+    return SummaryInputs(**base)
+
+
+def test_summary_fields_from_a_real_window(s1_window):
+    t, y, diag = s1_window
+    held = Outcome(False, 5.2, "reactor_pressure_high", {"reactor_pressure_kpa": 12.0}, 53.0)
+    act = RecentAction(1.5, {"kind": "activate", "component": "trims"}, {"reactor_pressure": 2800.0},
+                       {"reactor_pressure": float(y[-1, tags.XMEAS.index("reactor_pressure")])})
+    s = build(_inputs(t, y, diag, held_projection=held, recent_actions=(act,), nominal=y * 0 + y[0],
+                      residuals={"purge": (3.1, "kscmh"), "steam": (0.4, "kg/h")}), budget_tokens=10_000)
+    d = json.loads(s.json())
+    assert set(d) >= {"time_h", "active_alarms", "constraint_margins", "operating_target", "controller",
+                      "recent_actions", "projection_if_held", "residuals_over_2_sigma", "trends_per_h",
+                      "measured_vs_nominal"}
+    assert set(d["constraint_margins"]) == set(summary.CONSTRAINED)
+    assert all(v["unit"] == tags.XMEAS[k].unit for k, v in d["constraint_margins"].items())
+    assert d["residuals_over_2_sigma"] == {"purge": {"z": 3.1, "unit": "kscmh"}}
+    p = d["constraint_margins"]["reactor_pressure"]
+    assert p["margin"] == pytest.approx(p["limit"] - p["value"], abs=1e-6 * p["limit"])
+    assert d["trends_per_h"]["reactor_pressure"]["slope"] > 0  # S1 climbs under the baseline
+    assert d["operating_target"]["production_rate_m3_h"]["commanded"] == SP["production_rate"]
+    assert s.dropped_tiers == () and s.tokens == estimate_tokens(s.text)
+    assert "reactor_pressure" in s.text and "time_h" in s.text
+
+
+def test_operating_target_switch(s1_window):
+    t, y, diag = s1_window
+    assert "operating_target" not in build(_inputs(t, y, diag, operating_target=False)).document
+
+
+def test_budget_holds_under_a_flood_of_every_alarm(s1_window):
+    t, y, diag = s1_window
+    every = alarms.AlarmState(active=(True,) * len(alarms.ALARMS), onset_h=(float(t[0]),) * len(alarms.ALARMS),
+                              beyond_since_h=(float(t[0]),) * len(alarms.ALARMS))
+    flood = dict(alarms=every, residuals={f"r{i}": (5.0 + i, "kscmh") for i in range(40)},
+                 saturated={n: "high" for n in tags.XMV.names}, nominal=y,
+                 held_projection=Outcome(False, 0.3, "x", {}, 0.0))
+    inp = _inputs(t, y, diag, **flood)
+    full = build(inp, budget_tokens=100_000)
+    for budget in (summary.TOKEN_BUDGET, 400, 250, 150):
+        s = build(inp, budget_tokens=budget)
+        assert s.tokens <= budget and estimate_tokens(s.text) == s.tokens
+        assert s.document["time_h"] == full.document["time_h"]
+        # tiers go in priority order: anything kept outranks everything dropped
+        kept = [tier for tier in summary.Tier if tier.name.lower() not in s.dropped_tiers]
+        assert kept == sorted(kept) and (not s.dropped_tiers or max(kept) < min(
+            summary.Tier[n.upper()] for n in s.dropped_tiers))
+    assert full.tokens > summary.TOKEN_BUDGET  # the flood really needed truncating
+    with pytest.raises(ValueError, match="token budget"):
+        build(inp, budget_tokens=5)
