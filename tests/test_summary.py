@@ -107,3 +107,41 @@ def test_budget_holds_under_a_flood_of_every_alarm(s1_window):
     assert full.tokens > summary.TOKEN_BUDGET  # the flood really needed truncating
     with pytest.raises(ValueError, match="token budget"):
         build(inp, budget_tokens=5)
+
+
+def _doc(alarms_=(), protections=(), residuals=None):
+    return {"time_h": 3.0, "active_alarms": [{"alarm": a, "tag": alarms.ALARM[a].tag, "age_h": age}
+                                             for a, age in alarms_],
+            "controller": {"protections_on": list(protections),
+                           "setpoints": {n: {"value": v} for n, v in SP.items()}},
+            "residuals_over_2_sigma": residuals or {}}
+
+
+def test_scripted_rule_table():
+    from asm.scripted import supervise
+    from scenarios.model import Diagnosis
+
+    p, rule = supervise(_doc())
+    assert p.action.kind == "none" and p.diagnosis is Diagnosis.NONE and rule == "hold"
+    p, rule = supervise(_doc([("reactor_pressure_critical", 0.01), ("reactor_pressure_high", 0.3)]))
+    assert rule == "shed_on_critical_pressure" and p.action.procedure.value == "staged_cut_25"
+    p, rule = supervise(_doc([("reactor_pressure_high", 0.3)]))
+    assert (rule, p.action.component) == ("protections_on_sustained_alarm", "overrides")
+    p, _ = supervise(_doc([("reactor_pressure_high", 0.3)], protections=["overrides"]))
+    assert p.action.component == "trims"
+    p, rule = supervise(_doc([("separator_level_high", 0.05)]))
+    assert rule == "recentre_level" and p.action.setpoint == "separator_level" and p.action.value < SP["separator_level"]
+    p, _ = supervise(_doc([("stripper_level_low", 0.05)]))
+    assert p.action.value > SP["stripper_level"]
+    assert supervise(_doc([("reactor_temperature_high", 0.05)]))[0].diagnosis is Diagnosis.REACTOR_COOLING_FAULT
+    assert supervise(_doc([("reactor_temperature_high", 0.05), ("stripper_level_low", 0.05)]))[0].diagnosis \
+        is Diagnosis.COMPOUND_FAULT
+
+
+def test_scripted_on_a_real_summary(s1_window):
+    """The rule table reads the summary's own document, not a hand-made one."""
+    from asm.scripted import supervise
+
+    t, y, diag = s1_window
+    p, _ = supervise(build(_inputs(t, y, diag)).document)
+    assert p.action.kind in {"none", "activate", "procedure", "setpoint"}

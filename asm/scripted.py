@@ -1,0 +1,104 @@
+"""The scripted supervisor: a deterministic rule table over the summary and the interface.
+
+Written from generic alarm-response practice, not from the benchmark: shed production on a
+critical pressure, switch on the standing protections when an alarm persists, move the
+matching set-point back toward the middle of its band on a level alarm. It sees only the
+summary (no scenario labels) and names a diagnosis by simple rules. Rules are data,
+tried in order; the first that matches proposes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from asm.interface import MAX_MOVE, Proposal
+from scenarios.model import Diagnosis
+from tep_casadi import tags
+
+SUSTAINED_H = 0.25  # an alarm older than this is "sustained"
+LEVEL_SETPOINT = {"reactor_level": "reactor_level", "separator_level": "separator_level",
+                  "stripper_level": "stripper_level"}
+
+
+def _alarms(doc: dict) -> dict[str, dict]:
+    return {a["alarm"]: a for a in doc.get("active_alarms", []) if "tag" in a}
+
+
+def _protections(doc: dict) -> set[str]:
+    return set(doc.get("controller", {}).get("protections_on", []))
+
+
+def diagnose(doc: dict) -> Diagnosis:
+    """Simple rules: which signal is in alarm, and whether anything is at all."""
+    active = _alarms(doc)
+    tags_in_alarm = {a["tag"] for a in active.values()}
+    if not active:
+        return Diagnosis.NONE
+    if len(tags_in_alarm) > 1:
+        return Diagnosis.COMPOUND_FAULT
+    tag = next(iter(tags_in_alarm))
+    if tag == "reactor_temperature":
+        return Diagnosis.REACTOR_COOLING_FAULT
+    if tag == "reactor_pressure":
+        return Diagnosis.FEED_COMPOSITION_UPSET if doc.get("residuals_over_2_sigma") else Diagnosis.UNKNOWN
+    return Diagnosis.UNKNOWN
+
+
+@dataclass(frozen=True)
+class Rule:
+    name: str
+    why: str
+    propose: Callable[[dict], dict | None]  # summary document -> action JSON or None
+
+
+def _shed_on_critical_pressure(doc: dict) -> dict | None:
+    if "reactor_pressure_critical" in _alarms(doc):
+        return {"kind": "procedure", "procedure": "staged_cut_25"}
+    return None
+
+
+def _protections_on_sustained_alarm(doc: dict) -> dict | None:
+    sustained = [a for a in _alarms(doc).values() if (a.get("age_h") or 0.0) >= SUSTAINED_H]
+    if not sustained:
+        return None
+    on = _protections(doc)
+    if "overrides" not in on:
+        return {"kind": "activate", "component": "overrides"}
+    if "trims" not in on:
+        return {"kind": "activate", "component": "trims"}
+    return None
+
+
+def _recentre_level(doc: dict) -> dict | None:
+    setpoints = doc.get("controller", {}).get("setpoints", {})
+    for alarm in _alarms(doc).values():
+        name = LEVEL_SETPOINT.get(alarm["tag"])
+        if name is None or name not in setpoints:
+            continue
+        t = tags.SETPOINTS[name]
+        current = setpoints[name]["value"]
+        # lower the level target on a high alarm, raise it on a low one, by half a move
+        sign = -1.0 if alarm["alarm"].endswith("_high") else 1.0
+        target = min(max(current + sign * 0.5 * MAX_MOVE[name], t.range_low), t.range_high)
+        if target != current:
+            return {"kind": "setpoint", "setpoint": name, "value": round(target, 3)}
+    return None
+
+
+RULES: tuple[Rule, ...] = (
+    Rule("shed_on_critical_pressure", "reduce throughput before the 3000 kPa interlock", _shed_on_critical_pressure),
+    Rule("protections_on_sustained_alarm", "a persisting alarm: switch on the standing protections",
+         _protections_on_sustained_alarm),
+    Rule("recentre_level", "level alarm: move the level target away from the alarm", _recentre_level),
+)
+
+
+def supervise(doc: dict) -> tuple[Proposal, str]:
+    """A proposal for this summary document and the name of the rule that made it."""
+    diagnosis = diagnose(doc)
+    for rule in RULES:
+        action = rule.propose(doc)
+        if action is not None:
+            return Proposal.model_validate({"diagnosis": diagnosis, "action": action}), rule.name
+    return Proposal.model_validate({"diagnosis": diagnosis, "action": {"kind": "none"}}), "hold"
