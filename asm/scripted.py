@@ -1,7 +1,8 @@
 """The scripted supervisor: a deterministic rule table over the summary and the interface.
 
 Written from generic alarm-response practice, not from the benchmark: shed production on a
-critical pressure, switch on the standing protections when an alarm persists, move the
+critical pressure, switch on the standing protections when an alarm persists or the
+projection shows a trip if nothing is done, move the
 matching set-point back toward the middle of its band on a level alarm. It sees only the
 summary (no scenario labels) and names a diagnosis by simple rules. Rules are data,
 tried in order; the first that matches proposes.
@@ -60,7 +61,8 @@ def _shed_on_critical_pressure(doc: dict) -> dict | None:
 
 def _protections_on_sustained_alarm(doc: dict) -> dict | None:
     sustained = [a for a in _alarms(doc).values() if (a.get("age_h") or 0.0) >= SUSTAINED_H]
-    if not sustained:
+    held = doc.get("projection_if_held") or {}
+    if not sustained and held.get("within_constraints", True):
         return None
     on = _protections(doc)
     if "overrides" not in on:
@@ -88,7 +90,8 @@ def _recentre_level(doc: dict) -> dict | None:
 
 RULES: tuple[Rule, ...] = (
     Rule("shed_on_critical_pressure", "reduce throughput before the 3000 kPa interlock", _shed_on_critical_pressure),
-    Rule("protections_on_sustained_alarm", "a persisting alarm: switch on the standing protections",
+    Rule("protections_on_sustained_alarm",
+         "a persisting alarm, or a trip projected if held: switch on the standing protections",
          _protections_on_sustained_alarm),
     Rule("recentre_level", "level alarm: move the level target away from the alarm", _recentre_level),
 )

@@ -117,7 +117,13 @@ def _episode_job(scenario_json: str, seed: int, config: str, horizon_h: float, t
     """Worker entry point (top level, so any executor can pickle it)."""
     scenario = Scenario.model_validate_json(scenario_json)
     path = None if trajectory is None else Path(trajectory)
-    return run_episode(scenario, seed, Config(config), horizon_h, trajectory_path=path).to_json()
+    cfg = Config(config)
+    if cfg.supervised:  # the ASM layer sits above the suite; imported only where it is used
+        from asm.episode import run_supervised_episode
+
+        log = None if path is None else path.with_name(path.name.removesuffix(".npz") + ".log.jsonl")
+        return run_supervised_episode(scenario, seed, cfg, horizon_h, trajectory_path=path, log_path=log).to_json()
+    return run_episode(scenario, seed, cfg, horizon_h, trajectory_path=path).to_json()
 
 
 def run_episodes(suite: Suite, jobs: Iterable[tuple[Scenario, int, Config]], executor: Executor,
@@ -254,7 +260,32 @@ def summarize(suite: Suite, episodes: list[EpisodeResult], manifest: CampaignMan
         "by_class": by_class,
         "mean_grade_offset_class_q_mol_pct": None if not offsets else round(sum(offsets) / len(offsets), 3),
         "mean_operating_cost_usd_per_h": round(sum(e.mean_operating_cost_usd_per_h for e in episodes) / max(1, len(episodes)), 3),
-        "diagnosis_accuracy_any_invocation": None, "actions_per_episode": None, "model_cost_usd_per_episode": None,
+        **_scoring(suite, episodes),
+        "model_cost_usd_per_episode": None,
+    }
+
+
+def _scoring(suite: Suite, episodes: list[EpisodeResult]) -> dict:
+    """Diagnosis accuracy over the class-S episodes (the paper's "2/15"), a confusion
+    matrix of final diagnoses (first ground-truth tag -> diagnosis), action counts."""
+    scored = [e for e in episodes if e.any_diagnosis_correct is not None]
+    if not scored:
+        return {"diagnosis_accuracy_any_invocation": None, "diagnosis_accuracy_final": None,
+                "diagnosis_confusion": None, "actions_per_episode": None, "rejected_per_episode": None}
+    s_rows = [e for e in scored if e.scenario_class == ScenarioClass.SAFETY_GAP.value]
+    truth = {sc.id: sc.diagnosis[0].value for sc in suite.scenarios}
+    confusion: dict[str, dict[str, int]] = {}
+    for e in scored:
+        row = confusion.setdefault(truth.get(e.scenario, "unknown"), {})
+        row[e.final_diagnosis] = row.get(e.final_diagnosis, 0) + 1
+    acc = lambda rows, key: None if not rows else round(sum(getattr(r, key) for r in rows) / len(rows), 4)  # noqa: E731
+    return {
+        "diagnosis_accuracy_any_invocation": acc(s_rows, "any_diagnosis_correct"),
+        "diagnosis_accuracy_final": acc(s_rows, "final_diagnosis_correct"),
+        "diagnosis_correct_class_s": f"{sum(e.any_diagnosis_correct for e in s_rows)}/{len(s_rows)}",
+        "diagnosis_confusion": {k: dict(sorted(v.items())) for k, v in sorted(confusion.items())},
+        "actions_per_episode": round(sum(e.accepted_actions for e in scored) / len(scored), 3),
+        "rejected_per_episode": round(sum(e.rejected_actions for e in scored) / len(scored), 3),
     }
 
 

@@ -44,10 +44,22 @@ class Config(str, Enum):
 
     BASELINE = "baseline"
     REFERENCE = "reference"
+    SCRIPTED = "scripted"  # the scripted supervisor over the baseline, full validator
+    SCRIPTED_NO_SHADOW = "scripted-no-shadow"  # ablation: static checks only
+    SCRIPTED_NO_VALIDATOR = "scripted-no-validator"  # ablation: no validator
 
     @property
     def regulatory(self) -> Configuration:
-        return {Config.BASELINE: BASELINE, Config.REFERENCE: REFERENCE}[self]
+        return REFERENCE if self is Config.REFERENCE else BASELINE
+
+    @property
+    def supervised(self) -> bool:
+        return self.value.startswith("scripted")
+
+    @property
+    def validator_mode(self) -> str:
+        """The asm.validator mode name of a supervised configuration."""
+        return {Config.SCRIPTED_NO_SHADOW: "no-shadow", Config.SCRIPTED_NO_VALIDATOR: "no-validator"}.get(self, "full")
 
 
 class EpisodeResult(BaseModel):
@@ -72,6 +84,13 @@ class EpisodeResult(BaseModel):
     grade_offset_mol_pct: float | None
     commanded_pct_g: float
     wall_s: float
+    # supervised configurations only (scoring, paper "Diagnosis and its scoring")
+    invocations: int = 0
+    accepted_actions: int = 0
+    rejected_actions: int = 0
+    final_diagnosis: str | None = None
+    final_diagnosis_correct: bool | None = None
+    any_diagnosis_correct: bool | None = None
 
     def to_json(self) -> str:
         return self.model_dump_json(by_alias=True)
@@ -146,6 +165,8 @@ def changes_for(scenario: Scenario) -> tuple[SetpointChange, ...]:
 def run_episode(scenario: Scenario, seed: int, config: Config, horizon_h: float = 48.0,
                 trajectory_path: Path | None = None) -> EpisodeResult:
     """Run one episode; optionally save its decimated trajectory (every tag) as .npz."""
+    if config.supervised:
+        raise ValueError(f"{config.value} is supervised: run it with asm.episode.run_supervised_episode")
     t0 = time.perf_counter()
     sim = simulator_for(scenario, seed, config, horizon_h)
     rec = sim.run(int(round(horizon_h / (20 * STEP_H))), changes_for(scenario))

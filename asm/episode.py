@@ -1,0 +1,174 @@
+"""A supervised episode: the closed loop with the ASM layer in it (paper, Methods).
+
+Per 36-s scan: the alarms step on the measurement; the invocation policy decides; on an
+invocation the summary is built from the measured window, the supervisor proposes, the
+validator judges (one revision allowed) and an accepted action takes effect after the
+decision latency. Simulated time only. Every invocation is logged with its summary,
+proposal, verdict and reasons.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, replace
+from enum import Enum
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from asm import alarms as alarm_mod
+from asm.interface import Proposal, Reason, parse_proposal
+from asm.invocation import InvocationPolicy, InvocationState, decide, effective_at
+from asm.scripted import supervise
+from asm.summary import TREND_WINDOW_H, Summary, SummaryInputs, build
+from asm.validator import ValidatorMode, ValidatorSettings, ValidatorState, validate
+from estimation.whatif import predict
+from scenarios.episode import Config, EpisodeResult, endpoints, save_trajectory, simulator_for
+from scenarios.model import Diagnosis, Scenario
+from tep_casadi import tags
+from tep_casadi.disturbances import STEP_H
+from tep_casadi.regulatory.actions import Action, ShutdownAction, apply
+from tep_casadi.regulatory.closed_loop import ScanRecord
+
+SCAN_H = 20 * STEP_H
+
+
+class ShadowStart(str, Enum):
+    EKF = "ekf"  # from the EKF estimate (not yet wired into the episode loop)
+    ORACLE = "oracle"  # from the true plant state and its current disturbance signals
+
+
+class Supervisor(Protocol):
+    """Anything that turns a summary (and, on a revision, the rejection reasons) into
+    proposal JSON text. The language model plugs in here."""
+
+    def propose(self, summary: Summary, rejected: tuple[Reason, ...] = ()) -> str: ...
+
+
+@dataclass(frozen=True)
+class ScriptedSupervisor:
+    """The rule table; on a revision it holds (its rules have no alternative)."""
+
+    def propose(self, summary: Summary, rejected: tuple[Reason, ...] = ()) -> str:
+        if rejected:
+            p = Proposal.model_validate({"diagnosis": supervise(summary.document)[0].diagnosis,
+                                         "action": {"kind": "none"}})
+        else:
+            p = supervise(summary.document)[0]
+        return p.model_dump_json()
+
+
+def _concat(parts: list[ScanRecord]) -> ScanRecord:
+    return ScanRecord(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                        ("steps", "y", "true", "xmv", "scan_steps", "diagnostics")))
+
+
+def _active(controller: np.ndarray) -> dict[str, bool]:
+    return {"trims": controller[tags.CONTROLLER_STATES.index("trims_on")] > 0.5,
+            "overrides": controller[tags.CONTROLLER_STATES.index("overrides_on")] > 0.5}
+
+
+def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizon_h: float = 48.0,
+                           supervisor: Supervisor | None = None, settings: ValidatorSettings | None = None,
+                           policy: InvocationPolicy = InvocationPolicy(), log_path: Path | None = None,
+                           trajectory_path: Path | None = None,
+                           start: ShadowStart = ShadowStart.ORACLE) -> EpisodeResult:
+    """One episode under the baseline regulatory layer with the ASM layer on top."""
+    if start is not ShadowStart.ORACLE:
+        raise NotImplementedError("the EKF-started shadow is not wired into the episode loop yet")
+    t0 = time.perf_counter()
+    supervisor = supervisor or ScriptedSupervisor()
+    settings = settings or ValidatorSettings(mode=ValidatorMode(config.validator_mode))
+    sim = simulator_for(scenario, seed, Config.BASELINE, horizon_h)
+    changes = sorted(scenario.setpoints, key=lambda s: s.time_h)
+    n_scans = int(round(horizon_h / SCAN_H))
+    window = int(round(TREND_WINDOW_H / SCAN_H))
+    parts: list[ScanRecord] = []
+    times, ys = [], []
+    a_state, inv, v_state = alarm_mod.AlarmState(), InvocationState(), ValidatorState()
+    pending: tuple[float, Action] | None = None
+    log, diagnoses, accepted, rejected, shutdown = [], [], 0, 0, False
+    for _ in range(n_scans):
+        now = sim.state.time_h
+        while changes and changes[0].time_h <= now + 1e-9:
+            c = changes.pop(0)
+            sim.set_setpoint(c.name, c.value)
+        if pending is not None and now >= pending[0] - 1e-9:
+            shutdown = apply(pending[1], sim)
+            pending = None
+            if shutdown:
+                break
+        rec = sim.advance(1)
+        parts.append(rec)
+        if sim.state.trip_step is not None:
+            break
+        now = sim.state.time_h
+        y = rec.y[-1]
+        times.append(now)
+        ys.append(y)
+        times, ys = times[-window:], ys[-window:]
+        a_state, events = alarm_mod.step(a_state, now, y)
+        trigger, inv = decide(policy, inv, now, bool(events.onsets))
+        if trigger is None or pending is not None:
+            continue
+        diag = rec.diagnostics_at(len(rec.scan_steps) - 1)
+        sp = dict(zip(tags.SETPOINTS.names, sim.setpoints.tolist()))
+        active = _active(sim.controller)
+        w_now = sim.plant.disturbances.signals(np.array([sim.state.step]))[0, 0]
+        truth, controller = sim.state, sim.controller.copy()
+
+        def shadow(action: Action | None) -> object:
+            return predict(truth, controller, sim.setpoints, action, settings.horizon_h, w_now)
+
+        summ = build(SummaryInputs(
+            time_h=np.array(times), xmeas=np.array(ys), alarms=a_state, setpoints=sp, saturated=diag.saturated,
+            overrides={"pressure": diag.pressure_override_active, "recycle": diag.recycle_override_active,
+                       "feed_saturation": diag.feed_saturation_active}, protections=active,
+            held_projection=shadow(None)))
+
+        reasons: tuple[Reason, ...] = ()
+        entry = {"time_h": round(now, 6), "trigger": trigger.value, "summary": summ.document,
+                 "summary_tokens": summ.tokens, "attempts": []}
+        for attempt in range(2):  # the proposal and one revision
+            text = supervisor.propose(summ, reasons)
+            parsed = parse_proposal(text)
+            if isinstance(parsed, tuple):
+                verdict_ok, reasons, proposal = False, parsed, None
+            else:
+                proposal = parsed
+                verdict, v_state = validate(parsed, settings, v_state, now, sp, active, shadow)
+                verdict_ok, reasons = verdict.accepted, verdict.reasons
+            entry["attempts"].append({"proposal": text, "accepted": verdict_ok,
+                                      "reasons": [r.as_dict() for r in reasons]})
+            if proposal is not None:
+                diagnoses.append(proposal.diagnosis)
+            if verdict_ok:
+                if proposal.action.kind != "none":
+                    accepted += 1
+                    pending = (effective_at(policy, now), proposal.action)
+                break
+            rejected += 1
+        log.append(entry)
+    rec = _concat(parts)
+    state = sim.state
+    trip = state.trip_step is not None
+    if trajectory_path is not None:
+        save_trajectory(trajectory_path, rec)
+    if log_path is not None:
+        tmp = log_path.with_suffix(log_path.suffix + ".tmp")
+        tmp.write_text("".join(json.dumps(e, separators=(",", ":")) + "\n" for e in log))
+        tmp.replace(log_path)
+    truth_tags = set(scenario.diagnosis)
+    final = diagnoses[-1] if diagnoses else Diagnosis.NONE
+    return EpisodeResult(
+        scenario=scenario.id, scenario_class=scenario.scenario_class.value, seed=seed, config=config.value,
+        success=not trip and not shutdown, trip=trip, trip_reason=state.trip.reason,
+        time_to_trip_h=round(state.trip_step * STEP_H, 6) if trip else None, shutdown_ordered=shutdown,
+        hours_simulated=round(state.time_h, 6), wall_s=round(time.perf_counter() - t0, 4),
+        invocations=len(log), accepted_actions=accepted, rejected_actions=rejected,
+        final_diagnosis=final.value, final_diagnosis_correct=final in truth_tags,
+        any_diagnosis_correct=any(d in truth_tags for d in diagnoses) or (not diagnoses and final in truth_tags),
+        **endpoints(scenario, rec, horizon_h),
+    )
