@@ -22,15 +22,17 @@ from asm import alarms as alarm_mod
 from asm.interface import Proposal, Reason, parse_proposal
 from asm.invocation import InvocationPolicy, InvocationState, decide, effective_at
 from asm.scripted import supervise
-from asm.summary import TREND_WINDOW_H, Summary, SummaryInputs, build
+from asm.summary import CONSTRAINED, TREND_WINDOW_H, RecentAction, Summary, SummaryInputs, build
 from asm.validator import ValidatorMode, ValidatorSettings, ValidatorState, validate
-from estimation.whatif import predict
+from estimation.residuals import GUARD_H, WINDOW_H, ResidualMonitor
+from estimation.whatif import predict, shadow_loop
 from scenarios.episode import Config, EpisodeResult, endpoints, save_trajectory, simulator_for
 from scenarios.model import Diagnosis, Scenario
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.regulatory.actions import Action, ShutdownAction, apply
 from tep_casadi.regulatory.closed_loop import ScanRecord
+from tep_casadi.simulator import PlantState
 
 SCAN_H = 20 * STEP_H
 
@@ -65,6 +67,59 @@ def _concat(parts: list[ScanRecord]) -> ScanRecord:
                         ("steps", "y", "true", "xmv", "scan_steps", "diagnostics")))
 
 
+@dataclass(frozen=True)
+class _Snapshot:
+    """What the nominal comparison restarts from: plant state, controller, set-points."""
+
+    state: PlantState
+    controller: np.ndarray
+    setpoints: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Taken:
+    """An accepted action and the shadow's path for it (measurement at each scan end)."""
+
+    time_h: float
+    action: dict
+    path_time_h: np.ndarray
+    path_y: np.ndarray
+
+    def recent(self, now_h: float, y_now: np.ndarray) -> RecentAction | None:
+        if not self.path_time_h.size or now_h > self.path_time_h[-1] + 1e-9:
+            return None
+        i = int(np.argmin(np.abs(self.path_time_h - now_h)))
+        pick = lambda v: {n: float(v[tags.XMEAS.index(n)]) for n in CONSTRAINED}  # noqa: E731
+        return RecentAction(self.time_h, self.action, pick(self.path_y[i]), pick(y_now))
+
+
+def _scan_ends(rec: ScanRecord) -> tuple[np.ndarray, np.ndarray]:
+    ends = (rec.steps % 20) == 0
+    return rec.steps[ends] * STEP_H, rec.y[ends]
+
+
+def _action_path(start: PlantState, controller: np.ndarray, setpoints: np.ndarray, action: Action,
+                 latency_h: float, horizon_h: float, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The shadow under ``action`` applied after the decision latency: what the layer expects."""
+    loop = shadow_loop(start, controller, setpoints, horizon_h, w)
+    first = loop.run(int(round(latency_h / SCAN_H)))
+    if apply(action, loop):
+        return np.empty(0), np.empty((0, len(tags.XMEAS)))
+    rest = loop.run(int(round((horizon_h - latency_h) / SCAN_H)))
+    return _scan_ends(_concat([first, rest]))
+
+
+def _nominal(snap: _Snapshot, times_h: np.ndarray) -> np.ndarray | None:
+    """The nominal model (no disturbance, no noise) from the window's start, at ``times_h``."""
+    span = float(times_h[-1] - snap.state.time_h)
+    rec = shadow_loop(snap.state, snap.controller, snap.setpoints, span + SCAN_H, None).run(
+        int(round(span / SCAN_H)))
+    t, y = _scan_ends(rec)
+    if t.size < times_h.size:  # the nominal model tripped inside the window
+        return None
+    return y[np.searchsorted(t, times_h - 1e-9)]
+
+
 def _active(controller: np.ndarray) -> dict[str, bool]:
     return {"trims": controller[tags.CONTROLLER_STATES.index("trims_on")] > 0.5,
             "overrides": controller[tags.CONTROLLER_STATES.index("overrides_on")] > 0.5}
@@ -86,9 +141,12 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
     n_scans = int(round(horizon_h / SCAN_H))
     window = int(round(TREND_WINDOW_H / SCAN_H))
     parts: list[ScanRecord] = []
-    times, ys = [], []
+    times, ys, snaps = [], [], []
+    monitor = ResidualMonitor()
+    residual_steps = int(round((WINDOW_H + GUARD_H + 1.0) / SCAN_H))
     a_state, inv, v_state = alarm_mod.AlarmState(), InvocationState(), ValidatorState()
     pending: tuple[float, Action] | None = None
+    taken: list[_Taken] = []
     log, diagnoses, accepted, rejected, shutdown = [], [], 0, 0, False
     for _ in range(n_scans):
         now = sim.state.time_h
@@ -100,6 +158,7 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
             pending = None
             if shutdown:
                 break
+        snaps.append(_Snapshot(sim.state, sim.controller.copy(), sim.setpoints.copy()))
         rec = sim.advance(1)
         parts.append(rec)
         if sim.state.trip_step is not None:
@@ -108,7 +167,7 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
         y = rec.y[-1]
         times.append(now)
         ys.append(y)
-        times, ys = times[-window:], ys[-window:]
+        times, ys, snaps = times[-window:], ys[-window:], snaps[-window:]
         a_state, events = alarm_mod.step(a_state, now, y)
         trigger, inv = decide(policy, inv, now, bool(events.onsets))
         if trigger is None or pending is not None:
@@ -122,15 +181,19 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
         def shadow(action: Action | None) -> object:
             return predict(truth, controller, sim.setpoints, action, settings.horizon_h, w_now)
 
+        recent_parts = _concat(parts[-residual_steps:])
+        flags = monitor.evaluate_record(recent_parts).latest()
+        t_win = np.array(times)
         summ = build(SummaryInputs(
-            time_h=np.array(times), xmeas=np.array(ys), alarms=a_state, setpoints=sp, saturated=diag.saturated,
+            time_h=t_win, xmeas=np.array(ys), alarms=a_state, setpoints=sp, saturated=diag.saturated,
             overrides={"pressure": diag.pressure_override_active, "recycle": diag.recycle_override_active,
                        "feed_saturation": diag.feed_saturation_active}, protections=active,
-            held_projection=shadow(None)))
-
+            residuals={f.name: (f.z, f.unit) for f in flags},
+            recent_actions=tuple(r for r in (t.recent(now, y) for t in taken) if r is not None),
+            held_projection=shadow(None), nominal=_nominal(snaps[0], t_win)))
         reasons: tuple[Reason, ...] = ()
         entry = {"time_h": round(now, 6), "trigger": trigger.value, "summary": summ.document,
-                 "summary_tokens": summ.tokens, "attempts": []}
+                 "summary_tokens": summ.tokens, "summary_dropped_tiers": list(summ.dropped_tiers), "attempts": []}
         for attempt in range(2):  # the proposal and one revision
             text = supervisor.propose(summ, reasons)
             parsed = parse_proposal(text)
@@ -148,6 +211,10 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
                 if proposal.action.kind != "none":
                     accepted += 1
                     pending = (effective_at(policy, now), proposal.action)
+                    if not isinstance(proposal.action, ShutdownAction):
+                        path = _action_path(truth, controller, sim.setpoints, proposal.action, policy.latency_h,
+                                            settings.horizon_h, w_now)
+                        taken.append(_Taken(now, proposal.action.model_dump(mode="json"), *path))
                 break
             rejected += 1
         log.append(entry)

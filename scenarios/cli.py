@@ -69,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--json", action="store_true")
     cal.set_defaults(func=_cmd_calibrate)
     camp = sub.add_parser("campaign", help="run a configuration on every (scenario, seed); resumable")
-    camp.add_argument("--config", required=True, help="baseline or reference")
+    camp.add_argument("--config", required=True, help="one of: " + ", ".join(c.value for c in Config))
     camp.add_argument("--out", required=True, help="campaign directory")
     camp.add_argument("--workers", type=int, default=2)
     camp.add_argument("--resume", action="store_true", help="continue a campaign in --out")

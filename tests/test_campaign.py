@@ -108,3 +108,20 @@ def test_calibration_is_class_consistent_and_reproduces_the_papers_rows(tmp_path
     assert all(r.trip_reason == "reactor_pressure_high" for r in base if r.trip)
     assert {r.scenario_class for r in base if r.trip} == {"S"}
     assert sum(r.success for r in ref) == 39
+
+
+def test_scripted_campaign_through_the_cli(tmp_path, capsys):
+    """`campaign --config scripted` on the mini suite: episodes carry the scoring fields,
+    a log per episode, and the summary scores the diagnoses."""
+    suite = mini_suite(tmp_path / "suite.json")
+    assert main(["campaign", "--config", "scripted", "--out", str(tmp_path / "s"), "--suite", str(suite),
+                 "--unfrozen", "--json"]) == 0
+    capsys.readouterr()
+    summary = json.loads((tmp_path / "s" / "summary.json").read_text())
+    _, eps = load_campaign(tmp_path / "s")
+    assert summary["config"] == "scripted" and summary["n"] == 4
+    assert all(e.invocations >= 1 and e.any_diagnosis_correct is not None for e in eps)
+    assert summary["actions_per_episode"] == pytest.approx(sum(e.accepted_actions for e in eps) / 4, abs=1e-3)
+    assert sum(sum(r.values()) for r in summary["diagnosis_confusion"].values()) == 4
+    logs = sorted(p.name for p in (tmp_path / "s" / "trajectories").glob("*.log.jsonl"))
+    assert logs == ["A1_seed1.log.jsonl", "A1_seed2.log.jsonl", "S1_seed1.log.jsonl", "S1_seed2.log.jsonl"]

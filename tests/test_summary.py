@@ -145,3 +145,39 @@ def test_scripted_on_a_real_summary(s1_window):
     t, y, diag = s1_window
     p, _ = supervise(build(_inputs(t, y, diag)).document)
     assert p.action.kind in {"none", "activate", "procedure", "setpoint"}
+
+
+@pytest.mark.slow
+def test_supervised_episode_scores_and_logs(tmp_path):
+    """S1 seed 1 under the scripted supervisor (full validator, oracle shadow): every
+    invocation is logged with its summary, proposal, verdict and reasons; the counts in
+    the episode record agree with the log; the budget of 12 invocations holds."""
+    from asm.episode import run_supervised_episode
+    from scenarios.campaign import BENCHMARK
+    from scenarios.episode import Config
+    from scenarios.model import load_suite
+
+    log = tmp_path / "S1.log.jsonl"
+    r = run_supervised_episode(load_suite(BENCHMARK).scenario("S1"), 1, Config.SCRIPTED, log_path=log)
+    entries = [json.loads(line) for line in log.read_text().splitlines()]
+    assert len(entries) == r.invocations <= 12
+    attempts = [a for e in entries for a in e["attempts"]]
+    assert all(set(a) == {"proposal", "accepted", "reasons"} for a in attempts)
+    assert all(a["reasons"] for a in attempts if not a["accepted"])  # every rejection has reasons
+    assert sum(not a["accepted"] for a in attempts) == r.rejected_actions
+    assert sum(a["accepted"] and json.loads(a["proposal"])["action"]["kind"] != "none" for a in attempts) \
+        == r.accepted_actions
+    assert all(e["summary_tokens"] <= summary.TOKEN_BUDGET for e in entries)
+    assert all(len(e["attempts"]) <= 2 for e in entries)  # one revision at most
+    times = [e["time_h"] for e in entries]
+    assert all(b - a >= 0.25 - 1e-6 for a, b in zip(times, times[1:]))  # the minimum interval
+    assert r.final_diagnosis is not None and r.any_diagnosis_correct is not None
+
+
+def test_run_episode_refuses_a_supervised_configuration():
+    from scenarios.campaign import BENCHMARK
+    from scenarios.episode import Config, run_episode
+    from scenarios.model import load_suite
+
+    with pytest.raises(ValueError, match="supervised"):
+        run_episode(load_suite(BENCHMARK).scenario("A1"), 1, Config.SCRIPTED, 0.1)

@@ -1,0 +1,76 @@
+"""Benchmark of the ASM layer: summary generation and one full validation (two 6-h
+shadow rollouts, under the action and holding). Goals: 10 ms and 60 ms."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from asm import alarms
+from asm.interface import Proposal
+from asm.summary import TREND_WINDOW_H, SummaryInputs, build
+from asm.validator import ValidatorSettings, ValidatorState, validate
+from estimation.whatif import predict
+from tep_casadi import tags
+from tep_casadi.disturbances import STEP_H
+
+SUMMARY_GOAL_MS = 10.0
+VALIDATION_GOAL_MS = 60.0
+
+
+@dataclass(frozen=True)
+class AsmBenchmark:
+    summary_ms: float  # median
+    summary_tokens: int
+    validation_ms: float  # median, full mode, activate trims on S1 at 3 h
+    validation_accepted: bool
+    summary_goal_ms: float = SUMMARY_GOAL_MS
+    validation_goal_ms: float = VALIDATION_GOAL_MS
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def _median_ms(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def run_asm_benchmark(repeats: int = 15) -> AsmBenchmark:
+    from scenarios.campaign import BENCHMARK
+    from scenarios.episode import Config, changes_for, simulator_for
+    from scenarios.model import load_suite
+
+    s1 = load_suite(BENCHMARK).scenario("S1")
+    loop = simulator_for(s1, 1, Config.BASELINE, 10.0)
+    rec = loop.run(300, changes_for(s1))
+    t = rec.steps * STEP_H
+    keep = (t >= t[-1] - TREND_WINDOW_H) & (np.arange(t.size) % 20 == 19)
+    a = alarms.AlarmState()
+    for ti, yi in zip(t[keep], rec.y[keep]):
+        a, _ = alarms.step(a, float(ti), yi)
+    sp = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
+    diag = rec.diagnostics_at(len(rec.scan_steps) - 1)
+    inp = SummaryInputs(time_h=t[keep], xmeas=rec.y[keep], alarms=a, setpoints=sp, saturated=diag.saturated)
+    build(inp)
+    summary_ms = _median_ms(lambda: build(inp), 20 * repeats)
+    w = loop.plant.disturbances.signals(np.array([loop.state.step]))[0, 0]
+    truth, controller = loop.state, loop.controller.copy()
+    proposal = Proposal.model_validate({"diagnosis": "feed_composition_upset",
+                                        "action": {"kind": "activate", "component": "trims"}})
+    off = {"trims": False, "overrides": False}
+
+    def once():
+        return validate(proposal, ValidatorSettings(), ValidatorState(), 3.0, sp, off,
+                        lambda act: predict(truth, controller, loop.setpoints, act, 6.0, w))[0]
+
+    verdict = once()  # compiles and caches the shadow's loops
+    return AsmBenchmark(summary_ms=round(summary_ms, 3), summary_tokens=build(inp).tokens,
+                        validation_ms=round(_median_ms(once, repeats), 2), validation_accepted=verdict.accepted)
