@@ -1,5 +1,6 @@
 """Benchmark of the ASM layer: summary generation and one full validation (two 6-h
-shadow rollouts, under the action and holding). Goals: 10 ms and 60 ms."""
+shadow rollouts, under the action and holding; in an episode the holding rollout is the
+summary's projection, so a validation adds one). Goals: 10 ms and 60 ms."""
 
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ class AsmBenchmark:
     summary_tokens: int
     validation_ms: float  # median, full mode, activate trims on S1 at 3 h
     validation_accepted: bool
+    validation_in_episode_ms: float  # the hold rollout reused from the summary's projection
     summary_goal_ms: float = SUMMARY_GOAL_MS
     validation_goal_ms: float = VALIDATION_GOAL_MS
 
@@ -72,5 +74,12 @@ def run_asm_benchmark(repeats: int = 15) -> AsmBenchmark:
                         lambda act: predict(truth, controller, loop.setpoints, act, 6.0, w))[0]
 
     verdict = once()  # compiles and caches the shadow's loops
+    held = predict(truth, controller, loop.setpoints, None, 6.0, w)
+
+    def in_episode():
+        return validate(proposal, ValidatorSettings(), ValidatorState(), 3.0, sp, off,
+                        lambda act: held if act is None else predict(truth, controller, loop.setpoints, act, 6.0, w))
+
     return AsmBenchmark(summary_ms=round(summary_ms, 3), summary_tokens=build(inp).tokens,
-                        validation_ms=round(_median_ms(once, repeats), 2), validation_accepted=verdict.accepted)
+                        validation_ms=round(_median_ms(once, repeats), 2), validation_accepted=verdict.accepted,
+                        validation_in_episode_ms=round(_median_ms(in_episode, repeats), 2))

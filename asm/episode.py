@@ -178,8 +178,12 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
         w_now = sim.plant.disturbances.signals(np.array([sim.state.step]))[0, 0]
         truth, controller = sim.state, sim.controller.copy()
 
+        held = predict(truth, controller, sim.setpoints, None, settings.horizon_h, w_now)
+
         def shadow(action: Action | None) -> object:
-            return predict(truth, controller, sim.setpoints, action, settings.horizon_h, w_now)
+            """The what-if; holding is the same rollout as the summary's projection."""
+            return held if action is None else predict(truth, controller, sim.setpoints, action,
+                                                       settings.horizon_h, w_now)
 
         recent_parts = _concat(parts[-residual_steps:])
         flags = monitor.evaluate_record(recent_parts).latest()
@@ -190,7 +194,7 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
                        "feed_saturation": diag.feed_saturation_active}, protections=active,
             residuals={f.name: (f.z, f.unit) for f in flags},
             recent_actions=tuple(r for r in (t.recent(now, y) for t in taken) if r is not None),
-            held_projection=shadow(None), nominal=_nominal(snaps[0], t_win)))
+            held_projection=held, nominal=_nominal(snaps[0], t_win)))
         reasons: tuple[Reason, ...] = ()
         entry = {"time_h": round(now, 6), "trigger": trigger.value, "summary": summ.document,
                  "summary_tokens": summ.tokens, "summary_dropped_tiers": list(summ.dropped_tiers), "attempts": []}

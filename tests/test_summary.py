@@ -181,3 +181,13 @@ def test_run_episode_refuses_a_supervised_configuration():
 
     with pytest.raises(ValueError, match="supervised"):
         run_episode(load_suite(BENCHMARK).scenario("A1"), 1, Config.SCRIPTED, 0.1)
+
+
+def test_asm_bench_reports_through_the_cli(capsys):
+    from asm.cli import main
+
+    assert main(["asm-bench", "--repeats", "2", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["validation_accepted"] is True  # activating the trims on S1 at 3 h passes the shadow
+    assert 0 < r["summary_ms"] and 0 < r["validation_in_episode_ms"] and 0 < r["validation_ms"]
+    assert r["summary_tokens"] <= summary.TOKEN_BUDGET
