@@ -27,11 +27,11 @@ from asm.validator import ValidatorMode, ValidatorSettings, ValidatorState, vali
 from estimation.residuals import GUARD_H, WINDOW_H, ResidualMonitor
 from estimation.whatif import predict, shadow_loop
 from scenarios.episode import Config, EpisodeResult, endpoints, save_trajectory, simulator_for
-from scenarios.model import Diagnosis, Scenario
+from scenarios.model import Diagnosis, Scenario, SetpointStep
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
-from tep_casadi.regulatory.actions import Action, ShutdownAction, apply
-from tep_casadi.regulatory.closed_loop import ScanRecord
+from tep_casadi.regulatory.actions import Action, ShutdownAction, apply, later_steps
+from tep_casadi.regulatory.closed_loop import ScanRecord, SetpointChange
 from tep_casadi.simulator import PlantState
 
 SCAN_H = 20 * STEP_H
@@ -103,9 +103,11 @@ def _action_path(start: PlantState, controller: np.ndarray, setpoints: np.ndarra
     """The shadow under ``action`` applied after the decision latency: what the layer expects."""
     loop = shadow_loop(start, controller, setpoints, horizon_h, w)
     first = loop.run(int(round(latency_h / SCAN_H)))
+    current = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
+    later = tuple(SetpointChange(n, v, t) for t, n, v in later_steps(action, current, loop.state.time_h))
     if apply(action, loop):
         return np.empty(0), np.empty((0, len(tags.XMEAS)))
-    rest = loop.run(int(round((horizon_h - latency_h) / SCAN_H)))
+    rest = loop.run(int(round((horizon_h - latency_h) / SCAN_H)), later)
     return _scan_ends(_concat([first, rest]))
 
 
@@ -154,10 +156,13 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
             c = changes.pop(0)
             sim.set_setpoint(c.name, c.value)
         if pending is not None and now >= pending[0] - 1e-9:
+            current = dict(zip(tags.SETPOINTS.names, sim.setpoints.tolist()))
+            staged = [SetpointStep(name=n, value=v, time_h=t) for t, n, v in later_steps(pending[1], current, now)]
             shutdown = apply(pending[1], sim)
             pending = None
             if shutdown:
                 break
+            changes = sorted(changes + staged, key=lambda c: c.time_h)
         snaps.append(_Snapshot(sim.state, sim.controller.copy(), sim.setpoints.copy()))
         rec = sim.advance(1)
         parts.append(rec)

@@ -17,8 +17,8 @@ import numpy as np
 from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
-from tep_casadi.regulatory.actions import Action, apply
-from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator, ScanRecord
+from tep_casadi.regulatory.actions import Action, apply, later_steps
+from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator, ScanRecord, SetpointChange
 from tep_casadi.regulatory.controller import Configuration
 from tep_casadi.plant import Trip
 from tep_casadi.simulator import PlantSimulator, PlantState
@@ -77,11 +77,15 @@ def outcome(loop: ClosedLoopSimulator, rec: ScanRecord, start_step: int) -> Outc
 def roll_out(loop: ClosedLoopSimulator, action: Action | None, horizon_h: float) -> Outcome:
     """Apply ``action`` (None: hold) to a closed loop and run it ``horizon_h`` hours."""
     start = loop.state.step
-    if action is not None and apply(action, loop):
-        s = loop.state
-        return Outcome(True, None, None, margins(s.true[None, :]), float(s.true[tags.TRUE_OUTPUTS.index(
-            "product_g_true")]), shutdown_ordered=True)
-    rec = loop.run(int(round(horizon_h / (20 * STEP_H))))
+    later: tuple[SetpointChange, ...] = ()
+    if action is not None:
+        current = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
+        later = tuple(SetpointChange(n, v, t) for t, n, v in later_steps(action, current, loop.state.time_h))
+        if apply(action, loop):
+            s = loop.state
+            return Outcome(True, None, None, margins(s.true[None, :]), float(s.true[tags.TRUE_OUTPUTS.index(
+                "product_g_true")]), shutdown_ordered=True)
+    rec = loop.run(int(round(horizon_h / (20 * STEP_H))), later)
     return outcome(loop, rec, start)
 
 

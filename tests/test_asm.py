@@ -211,3 +211,34 @@ def test_shadow_validation_on_the_plant():
     bad, state = validate(_proposal({"kind": "setpoint", "setpoint": "reactor_level", "value": 85.0}),
                           ValidatorSettings(), ValidatorState(), 3.0, sp, OFF, shadow)
     assert not bad.accepted and [r.code for r in bad.reasons] == ["trips_earlier"] and state.accepted == 0
+
+
+def test_procedures_are_staged_set_point_sequences_in_data():
+    from tep_casadi.regulatory.actions import (Procedure, ProcedureAction, later_steps, procedure_steps,
+                                               procedures, setpoint_changes)
+
+    assert set(procedures()) == set(Procedure)
+    cut = procedure_steps(Procedure.STAGED_CUT_25, SP)
+    assert [(a, n) for a, n, _ in cut] == [(0.0, "production_rate"), (0.5, "production_rate")]
+    assert [v for *_, v in cut] == pytest.approx([0.875 * 22.9, 0.75 * 22.9])
+    half = procedure_steps(Procedure.STAGED_CUT_50, SP)
+    assert half[-1][2] == tags.SETPOINTS["production_rate"].range_low  # 11.45 clamps to the minimum
+    assert all(b[0] > a[0] for a, b in zip(half, half[1:]))
+    stage_moves = np.abs(np.diff([SP["production_rate"]] + [v for *_, v in half]))
+    assert np.all(stage_moves <= MAX_MOVE["production_rate"] + 1e-9)  # each stage is a legal move
+    assert procedure_steps(Procedure.DEPRESSURIZE_STEP, SP) == ((0.0, "reactor_pressure", 2655.0),)
+    act = ProcedureAction(kind="procedure", procedure=Procedure.STAGED_CUT_25)
+    assert setpoint_changes(act, SP) == {"production_rate": pytest.approx(0.75 * 22.9)}
+    assert later_steps(act, SP, 3.0) == ((3.5, "production_rate", pytest.approx(0.75 * 22.9)),)
+
+
+def test_a_staged_procedure_runs_its_later_steps_in_the_shadow():
+    """roll_out applies the first stage at once and the second half an hour later."""
+    from estimation.whatif import roll_out
+    from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator
+    from tep_casadi.regulatory.actions import Procedure, ProcedureAction
+
+    loop = ClosedLoopSimulator(horizon_h=1.0)
+    out = roll_out(loop, ProcedureAction(kind="procedure", procedure=Procedure.STAGED_CUT_25), 0.6)
+    assert out.within_constraints
+    assert loop.setpoints[tags.SETPOINTS.index("production_rate")] == pytest.approx(0.75 * 22.9)

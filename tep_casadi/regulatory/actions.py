@@ -10,18 +10,68 @@ their effect.
 from __future__ import annotations
 
 from enum import Enum
+from functools import lru_cache
+from pathlib import Path
 from typing import Annotated, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator, model_validator
 
 from tep_casadi import tags
 
+PROCEDURES_JSON = Path(__file__).with_name("data") / "procedures.json"
+
 
 class Procedure(str, Enum):
-    STAGED_CUT_25 = "staged_cut_25"  # production set-point to 75 % of its current value
-    STAGED_CUT_50 = "staged_cut_50"  # to 50 % (not below the validated minimum)
-    DEPRESSURIZE_STEP = "depressurize_step"  # reactor-pressure set-point 50 kPa lower
-    MIN_RATE_PARK = "min_rate_park"  # production set-point to its validated minimum
+    """The four pre-audited procedures; their set-point sequences are data (PROCEDURES_JSON)."""
+
+    STAGED_CUT_25 = "staged_cut_25"
+    STAGED_CUT_50 = "staged_cut_50"
+    DEPRESSURIZE_STEP = "depressurize_step"
+    MIN_RATE_PARK = "min_rate_park"
+
+
+class StepRule(str, Enum):
+    FRACTION_OF_START = "fraction_of_start"  # value x the set-point when the procedure starts
+    DELTA_FROM_START = "delta_from_start"  # that set-point + value
+    RANGE_LOW = "range_low"  # the validated minimum (value unused)
+
+
+class ProcedureStep(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    after_h: Annotated[float, Field(ge=0.0)]
+    setpoint: str
+    rule: StepRule
+    value: float
+
+    @field_validator("setpoint")
+    @classmethod
+    def _known(cls, v: str) -> str:
+        if v not in tags.SETPOINTS.names:
+            raise ValueError(f"unknown set-point {v!r}")
+        return v
+
+
+class ProcedureSpec(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    name: Procedure
+    description: str
+    steps: tuple[ProcedureStep, ...] = Field(min_length=1)
+
+
+class _ProcedureFile(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    source: str
+    procedures: tuple[ProcedureSpec, ...]
+
+
+@lru_cache(maxsize=1)
+def procedures() -> dict[Procedure, ProcedureSpec]:
+    """The procedure table, read once; every Procedure must be defined exactly once."""
+    table = _ProcedureFile.model_validate_json(PROCEDURES_JSON.read_text()).procedures
+    out = {p.name: p for p in table}
+    if len(out) != len(table) or set(out) != set(Procedure):
+        raise ValueError(f"{PROCEDURES_JSON} must define each of {[p.value for p in Procedure]} once")
+    return out
 
 
 class _Action(BaseModel):
@@ -61,7 +111,6 @@ class ShutdownAction(_Action):
 Action = Annotated[Union[SetpointAction, ActivateAction, ProcedureAction, NoAction, ShutdownAction],
                    Field(discriminator="kind")]
 _ADAPTER = TypeAdapter(Action)
-DEPRESSURIZE_STEP_KPA = 50.0
 
 
 def parse_action(text: str) -> Action:
@@ -69,33 +118,57 @@ def parse_action(text: str) -> Action:
     return _ADAPTER.validate_json(text)
 
 
+def _clamp(name: str, v: float) -> float:
+    t = tags.SETPOINTS[name]
+    return min(max(v, t.range_low), t.range_high)
+
+
+def procedure_steps(procedure: Procedure, setpoints: dict[str, float]) -> tuple[tuple[float, str, float], ...]:
+    """(hours after the start, set-point, value) of a procedure started at ``setpoints``."""
+    out = []
+    for st in procedures()[procedure].steps:
+        start = setpoints[st.setpoint]
+        if st.rule is StepRule.FRACTION_OF_START:
+            v = st.value * start
+        elif st.rule is StepRule.DELTA_FROM_START:
+            v = start + st.value
+        else:
+            v = tags.SETPOINTS[st.setpoint].range_low
+        out.append((st.after_h, st.setpoint, _clamp(st.setpoint, v)))
+    return tuple(out)
+
+
 def setpoint_changes(action: Action, setpoints: dict[str, float]) -> dict[str, float]:
-    """The set-point values an action commands, given the current ones."""
-    lo = {t.name: t.range_low for t in tags.SETPOINTS}
-    hi = {t.name: t.range_high for t in tags.SETPOINTS}
-    clamp = lambda name, v: min(max(v, lo[name]), hi[name])  # noqa: E731
+    """The set-point values an action finally commands, given the current ones."""
     if isinstance(action, SetpointAction):
         return {action.setpoint: action.value}
     if isinstance(action, ProcedureAction):
-        p = action.procedure
-        if p is Procedure.STAGED_CUT_25:
-            return {"production_rate": clamp("production_rate", 0.75 * setpoints["production_rate"])}
-        if p is Procedure.STAGED_CUT_50:
-            return {"production_rate": clamp("production_rate", 0.5 * setpoints["production_rate"])}
-        if p is Procedure.DEPRESSURIZE_STEP:
-            return {"reactor_pressure": clamp("reactor_pressure", setpoints["reactor_pressure"] - DEPRESSURIZE_STEP_KPA)}
-        return {"production_rate": lo["production_rate"]}
+        return {name: v for _after, name, v in procedure_steps(action.procedure, setpoints)}
     return {}
 
 
+def later_steps(action: Action, setpoints: dict[str, float], now_h: float) -> tuple[tuple[float, str, float], ...]:
+    """The (time_h, set-point, value) steps of a procedure after its first instant."""
+    if not isinstance(action, ProcedureAction):
+        return ()
+    return tuple((now_h + after, name, v) for after, name, v in procedure_steps(action.procedure, setpoints)
+                 if after > 0)
+
+
 def apply(action: Action, loop) -> bool:
-    """Apply ``action`` to a ClosedLoopSimulator; returns True for an orderly shutdown."""
+    """Apply ``action``'s immediate part to a ClosedLoopSimulator (a procedure's later
+    steps: ``later_steps``); returns True for an orderly shutdown."""
     if isinstance(action, ShutdownAction):
         return True
     if isinstance(action, ActivateAction):
         loop.activate(trims=action.component == "trims", overrides=action.component == "overrides")
         return False
     current = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
+    if isinstance(action, ProcedureAction):
+        for after, name, value in procedure_steps(action.procedure, current):
+            if after == 0:
+                loop.set_setpoint(name, value)
+        return False
     for name, value in setpoint_changes(action, current).items():
         loop.set_setpoint(name, value)
     return False
