@@ -24,8 +24,9 @@ from asm.invocation import InvocationPolicy, InvocationState, decide, effective_
 from asm.scripted import supervise
 from asm.summary import CONSTRAINED, TREND_WINDOW_H, RecentAction, Summary, SummaryInputs, build
 from asm.validator import ValidatorMode, ValidatorSettings, ValidatorState, validate
+from estimation.ekf import Estimate, PlantEKF, filter_record
 from estimation.residuals import GUARD_H, WINDOW_H, ResidualMonitor
-from estimation.whatif import predict, shadow_loop
+from estimation.whatif import predict, shadow_loop, state_from_estimate
 from scenarios.episode import Config, EpisodeResult, endpoints, save_trajectory, simulator_for
 from scenarios.model import Diagnosis, Scenario, SetpointStep
 from tep_casadi import tags
@@ -38,8 +39,8 @@ SCAN_H = 20 * STEP_H
 
 
 class ShadowStart(str, Enum):
-    EKF = "ekf"  # from the EKF estimate (not yet wired into the episode loop)
-    ORACLE = "oracle"  # from the true plant state and its current disturbance signals
+    EKF = "ekf"  # from the EKF estimate, its inferred disturbances held (the default)
+    ORACLE = "oracle"  # from the true plant state, its current disturbance signals held
 
 
 class Supervisor(Protocol):
@@ -69,11 +70,22 @@ def _concat(parts: list[ScanRecord]) -> ScanRecord:
 
 @dataclass(frozen=True)
 class _Snapshot:
-    """What the nominal comparison restarts from: plant state, controller, set-points."""
+    """What a shadow restarts from at one scan: the true plant state (its measurement and
+    step are what the layer sees), the EKF estimate then, the commands in force, the
+    controller and set-points."""
 
     state: PlantState
+    estimate: Estimate | None
+    xmv: np.ndarray
     controller: np.ndarray
     setpoints: np.ndarray
+
+    def start(self, mode: ShadowStart) -> tuple[PlantState, np.ndarray | None]:
+        """Start state and held disturbance signals for a shadow, by ``mode``."""
+        if mode is ShadowStart.EKF:
+            est = self.estimate
+            return state_from_estimate(est, self.state.step, self.state.y, self.xmv), est.disturbance_vector()
+        return self.state, None
 
 
 @dataclass(frozen=True)
@@ -111,10 +123,10 @@ def _action_path(start: PlantState, controller: np.ndarray, setpoints: np.ndarra
     return _scan_ends(_concat([first, rest]))
 
 
-def _nominal(snap: _Snapshot, times_h: np.ndarray) -> np.ndarray | None:
+def _nominal(snap: _Snapshot, mode: ShadowStart, times_h: np.ndarray) -> np.ndarray | None:
     """The nominal model (no disturbance, no noise) from the window's start, at ``times_h``."""
     span = float(times_h[-1] - snap.state.time_h)
-    rec = shadow_loop(snap.state, snap.controller, snap.setpoints, span + SCAN_H, None).run(
+    rec = shadow_loop(snap.start(mode)[0], snap.controller, snap.setpoints, span + SCAN_H, None).run(
         int(round(span / SCAN_H)))
     t, y = _scan_ends(rec)
     if t.size < times_h.size:  # the nominal model tripped inside the window
@@ -131,10 +143,13 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
                            supervisor: Supervisor | None = None, settings: ValidatorSettings | None = None,
                            policy: InvocationPolicy = InvocationPolicy(), log_path: Path | None = None,
                            trajectory_path: Path | None = None,
-                           start: ShadowStart = ShadowStart.ORACLE) -> EpisodeResult:
-    """One episode under the baseline regulatory layer with the ASM layer on top."""
-    if start is not ShadowStart.ORACLE:
-        raise NotImplementedError("the EKF-started shadow is not wired into the episode loop yet")
+                           start: ShadowStart | None = None) -> EpisodeResult:
+    """One episode under the baseline regulatory layer with the ASM layer on top; the EKF
+    runs alongside at the scan rate when the shadow starts from its estimate."""
+    start = start or ShadowStart(config.shadow_start)
+    ekf = PlantEKF() if start is ShadowStart.EKF else None
+    est = ekf.estimate() if ekf is not None else None
+    xmv_now = np.array(tags.XMV.base_vector())
     t0 = time.perf_counter()
     supervisor = supervisor or ScriptedSupervisor()
     settings = settings or ValidatorSettings(mode=ValidatorMode(config.validator_mode))
@@ -163,11 +178,14 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
             if shutdown:
                 break
             changes = sorted(changes + staged, key=lambda c: c.time_h)
-        snaps.append(_Snapshot(sim.state, sim.controller.copy(), sim.setpoints.copy()))
+        snaps.append(_Snapshot(sim.state, est, xmv_now, sim.controller.copy(), sim.setpoints.copy()))
         rec = sim.advance(1)
         parts.append(rec)
         if sim.state.trip_step is not None:
             break
+        xmv_now = rec.xmv[-1].copy()
+        if ekf is not None:
+            est = filter_record(ekf, rec.steps, rec.y, rec.xmv, sim.plant.gas_due, sim.plant.product_due)[-1]
         now = sim.state.time_h
         y = rec.y[-1]
         times.append(now)
@@ -180,8 +198,11 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
         diag = rec.diagnostics_at(len(rec.scan_steps) - 1)
         sp = dict(zip(tags.SETPOINTS.names, sim.setpoints.tolist()))
         active = _active(sim.controller)
-        w_now = sim.plant.disturbances.signals(np.array([sim.state.step]))[0, 0]
-        truth, controller = sim.state, sim.controller.copy()
+        controller = sim.controller.copy()
+        if start is ShadowStart.EKF:
+            truth, w_now = _Snapshot(sim.state, est, xmv_now, controller, sim.setpoints).start(start)
+        else:
+            truth, w_now = sim.state, sim.plant.disturbances.signals(np.array([sim.state.step]))[0, 0]
 
         held = predict(truth, controller, sim.setpoints, None, settings.horizon_h, w_now)
 
@@ -199,7 +220,7 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
                        "feed_saturation": diag.feed_saturation_active}, protections=active,
             residuals={f.name: (f.z, f.unit) for f in flags},
             recent_actions=tuple(r for r in (t.recent(now, y) for t in taken) if r is not None),
-            held_projection=held, nominal=_nominal(snaps[0], t_win)))
+            held_projection=held, nominal=_nominal(snaps[0], start, t_win)))
         reasons: tuple[Reason, ...] = ()
         entry = {"time_h": round(now, 6), "trigger": trigger.value, "summary": summ.document,
                  "summary_tokens": summ.tokens, "summary_dropped_tiers": list(summ.dropped_tiers), "attempts": []}

@@ -44,9 +44,14 @@ class Config(str, Enum):
 
     BASELINE = "baseline"
     REFERENCE = "reference"
-    SCRIPTED = "scripted"  # the scripted supervisor over the baseline, full validator
+    # the scripted supervisor over the baseline: full validator, shadow from the EKF estimate
+    SCRIPTED = "scripted"
     SCRIPTED_NO_SHADOW = "scripted-no-shadow"  # ablation: static checks only
     SCRIPTED_NO_VALIDATOR = "scripted-no-validator"  # ablation: no validator
+    # the same with every shadow started from the true state (the cost of estimation error)
+    SCRIPTED_ORACLE = "scripted-oracle"
+    SCRIPTED_ORACLE_NO_SHADOW = "scripted-oracle-no-shadow"
+    SCRIPTED_ORACLE_NO_VALIDATOR = "scripted-oracle-no-validator"
 
     @property
     def regulatory(self) -> Configuration:
@@ -57,9 +62,17 @@ class Config(str, Enum):
         return self.value.startswith("scripted")
 
     @property
+    def shadow_start(self) -> str:
+        """The asm.episode shadow start of a supervised configuration."""
+        return "oracle" if self.value.startswith("scripted-oracle") else "ekf"
+
+    @property
     def validator_mode(self) -> str:
         """The asm.validator mode name of a supervised configuration."""
-        return {Config.SCRIPTED_NO_SHADOW: "no-shadow", Config.SCRIPTED_NO_VALIDATOR: "no-validator"}.get(self, "full")
+        for mode in ("no-shadow", "no-validator"):
+            if self.value.endswith(mode):
+                return mode
+        return "full"
 
 
 class EpisodeResult(BaseModel):

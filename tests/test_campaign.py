@@ -111,15 +111,15 @@ def test_calibration_is_class_consistent_and_reproduces_the_papers_rows(tmp_path
 
 
 def test_scripted_campaign_through_the_cli(tmp_path, capsys):
-    """`campaign --config scripted` on the mini suite: episodes carry the scoring fields,
-    a log per episode, and the summary scores the diagnoses."""
+    """`campaign --config scripted-oracle` on the mini suite: episodes carry the scoring
+    fields, a log per episode, and the summary scores the diagnoses."""
     suite = mini_suite(tmp_path / "suite.json")
-    assert main(["campaign", "--config", "scripted", "--out", str(tmp_path / "s"), "--suite", str(suite),
+    assert main(["campaign", "--config", "scripted-oracle", "--out", str(tmp_path / "s"), "--suite", str(suite),
                  "--unfrozen", "--json"]) == 0
     capsys.readouterr()
     summary = json.loads((tmp_path / "s" / "summary.json").read_text())
     _, eps = load_campaign(tmp_path / "s")
-    assert summary["config"] == "scripted" and summary["n"] == 4
+    assert summary["config"] == "scripted-oracle" and summary["n"] == 4
     assert all(e.invocations >= 1 and e.any_diagnosis_correct is not None for e in eps)
     assert summary["actions_per_episode"] == pytest.approx(sum(e.accepted_actions for e in eps) / 4, abs=1e-3)
     assert sum(sum(r.values()) for r in summary["diagnosis_confusion"].values()) == 4

@@ -158,7 +158,7 @@ def test_supervised_episode_scores_and_logs(tmp_path):
     from scenarios.model import load_suite
 
     log = tmp_path / "S1.log.jsonl"
-    r = run_supervised_episode(load_suite(BENCHMARK).scenario("S1"), 1, Config.SCRIPTED, log_path=log)
+    r = run_supervised_episode(load_suite(BENCHMARK).scenario("S1"), 1, Config.SCRIPTED_ORACLE, log_path=log)
     entries = [json.loads(line) for line in log.read_text().splitlines()]
     assert len(entries) == r.invocations <= 12
     attempts = [a for e in entries for a in e["attempts"]]
@@ -191,3 +191,31 @@ def test_asm_bench_reports_through_the_cli(capsys):
     assert r["validation_accepted"] is True  # activating the trims on S1 at 3 h passes the shadow
     assert 0 < r["summary_ms"] and 0 < r["validation_in_episode_ms"] and 0 < r["validation_ms"]
     assert r["summary_tokens"] <= summary.TOKEN_BUDGET
+
+
+@pytest.mark.slow
+def test_ekf_started_shadow_in_an_episode(tmp_path):
+    """S1 seed 1 to the first periodic check (2 h) with the EKF alongside: the summary's
+    held projection comes from the estimate, not the true state. Measured: the oracle
+    projects the pressure limit reached (margin about 0 kPa) while the estimate, 1 h after
+    the A/C step, still projects about 290 kPa of margin: the estimation lag the oracle
+    setting exists to measure."""
+    from asm.episode import ShadowStart, run_supervised_episode
+    from scenarios.campaign import BENCHMARK
+    from scenarios.episode import Config
+    from scenarios.model import load_suite
+
+    s1 = load_suite(BENCHMARK).scenario("S1")
+    logs = {}
+    for mode in ShadowStart:
+        log = tmp_path / f"{mode.value}.jsonl"
+        run_supervised_episode(s1, 1, Config.SCRIPTED, horizon_h=2.1, log_path=log, start=mode)
+        logs[mode] = [json.loads(line) for line in log.read_text().splitlines()]
+    ekf, oracle = logs[ShadowStart.EKF][0], logs[ShadowStart.ORACLE][0]
+    assert ekf["time_h"] == oracle["time_h"] == pytest.approx(2.0, abs=0.01)  # the periodic check
+    pe, po = ekf["summary"]["projection_if_held"], oracle["summary"]["projection_if_held"]
+    print("held projection at 2 h, pressure margin: ekf", pe["min_margins"]["reactor_pressure_high"],
+          "oracle", po["min_margins"]["reactor_pressure_high"])
+    assert pe["min_margins"] != po["min_margins"]
+    assert all(math.isfinite(v) for v in pe["min_margins"].values())
+    assert ekf["summary"]["measured_vs_nominal"] != oracle["summary"]["measured_vs_nominal"]
