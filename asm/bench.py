@@ -17,6 +17,7 @@ from asm.validator import ValidatorSettings, ValidatorState, validate
 from estimation.whatif import predict
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
+from tep_casadi.regulatory.closed_loop import STEPS_PER_SCAN
 
 SUMMARY_GOAL_MS = 10.0
 VALIDATION_GOAL_MS = 60.0
@@ -54,7 +55,7 @@ def run_asm_benchmark(repeats: int = 15) -> AsmBenchmark:
     loop = simulator_for(s1, 1, Config.BASELINE, 10.0)
     rec = loop.run(300, changes_for(s1))
     t = rec.steps * STEP_H
-    keep = (t >= t[-1] - TREND_WINDOW_H) & (np.arange(t.size) % 20 == 19)
+    keep = (t >= t[-1] - TREND_WINDOW_H) & (rec.steps % STEPS_PER_SCAN == 0)  # scan ends
     a = alarms.AlarmState()
     for ti, yi in zip(t[keep], rec.y[keep]):
         a, _ = alarms.step(a, float(ti), yi)

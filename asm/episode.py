@@ -32,10 +32,9 @@ from scenarios.model import Diagnosis, Scenario, SetpointStep
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.regulatory.actions import Action, ShutdownAction, apply, later_steps
-from tep_casadi.regulatory.closed_loop import ScanRecord, SetpointChange
+from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN, ScanRecord, SetpointChange
 from tep_casadi.simulator import PlantState
 
-SCAN_H = 20 * STEP_H
 
 
 class ShadowStart(str, Enum):
@@ -63,11 +62,6 @@ class ScriptedSupervisor:
         return p.model_dump_json()
 
 
-def _concat(parts: list[ScanRecord]) -> ScanRecord:
-    return ScanRecord(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                        ("steps", "y", "true", "xmv", "scan_steps", "diagnostics")))
-
-
 @dataclass(frozen=True)
 class _Snapshot:
     """What a shadow restarts from at one scan: the true plant state (its measurement and
@@ -80,12 +74,11 @@ class _Snapshot:
     controller: np.ndarray
     setpoints: np.ndarray
 
-    def start(self, mode: ShadowStart) -> tuple[PlantState, np.ndarray | None]:
-        """Start state and held disturbance signals for a shadow, by ``mode``."""
+    def start(self, mode: ShadowStart) -> PlantState:
+        """The state a shadow starts from, by ``mode``."""
         if mode is ShadowStart.EKF:
-            est = self.estimate
-            return state_from_estimate(est, self.state.step, self.state.y, self.xmv), est.disturbance_vector()
-        return self.state, None
+            return state_from_estimate(self.estimate, self.state.step, self.state.y, self.xmv)
+        return self.state
 
 
 @dataclass(frozen=True)
@@ -106,7 +99,7 @@ class _Taken:
 
 
 def _scan_ends(rec: ScanRecord) -> tuple[np.ndarray, np.ndarray]:
-    ends = (rec.steps % 20) == 0
+    ends = (rec.steps % STEPS_PER_SCAN) == 0
     return rec.steps[ends] * STEP_H, rec.y[ends]
 
 
@@ -120,13 +113,13 @@ def _action_path(start: PlantState, controller: np.ndarray, setpoints: np.ndarra
     if apply(action, loop):
         return np.empty(0), np.empty((0, len(tags.XMEAS)))
     rest = loop.run(int(round((horizon_h - latency_h) / SCAN_H)), later)
-    return _scan_ends(_concat([first, rest]))
+    return _scan_ends(ScanRecord.concat([first, rest]))
 
 
 def _nominal(snap: _Snapshot, mode: ShadowStart, times_h: np.ndarray) -> np.ndarray | None:
     """The nominal model (no disturbance, no noise) from the window's start, at ``times_h``."""
     span = float(times_h[-1] - snap.state.time_h)
-    rec = shadow_loop(snap.start(mode)[0], snap.controller, snap.setpoints, span + SCAN_H, None).run(
+    rec = shadow_loop(snap.start(mode), snap.controller, snap.setpoints, span + SCAN_H, None).run(
         int(round(span / SCAN_H)))
     t, y = _scan_ends(rec)
     if t.size < times_h.size:  # the nominal model tripped inside the window
@@ -199,10 +192,9 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
         sp = dict(zip(tags.SETPOINTS.names, sim.setpoints.tolist()))
         active = _active(sim.controller)
         controller = sim.controller.copy()
-        if start is ShadowStart.EKF:
-            truth, w_now = _Snapshot(sim.state, est, xmv_now, controller, sim.setpoints).start(start)
-        else:
-            truth, w_now = sim.state, sim.plant.disturbances.signals(np.array([sim.state.step]))[0, 0]
+        truth = _Snapshot(sim.state, est, xmv_now, controller, sim.setpoints).start(start)
+        w_now = (est.disturbance_vector() if start is ShadowStart.EKF
+                 else sim.plant.disturbances.signals(np.array([sim.state.step]))[0, 0])
 
         held = predict(truth, controller, sim.setpoints, None, settings.horizon_h, w_now)
 
@@ -211,7 +203,7 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
             return held if action is None else predict(truth, controller, sim.setpoints, action,
                                                        settings.horizon_h, w_now)
 
-        recent_parts = _concat(parts[-residual_steps:])
+        recent_parts = ScanRecord.concat(parts[-residual_steps:])
         flags = monitor.evaluate_record(recent_parts).latest()
         t_win = np.array(times)
         summ = build(SummaryInputs(
@@ -248,7 +240,7 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
                 break
             rejected += 1
         log.append(entry)
-    rec = _concat(parts)
+    rec = ScanRecord.concat(parts)
     state = sim.state
     trip = state.trip_step is not None
     if trajectory_path is not None:

@@ -18,8 +18,7 @@ from scenarios.model import Diagnosis
 from tep_casadi import tags
 
 SUSTAINED_H = 0.25  # an alarm older than this is "sustained"
-LEVEL_SETPOINT = {"reactor_level": "reactor_level", "separator_level": "separator_level",
-                  "stripper_level": "stripper_level"}
+LEVELS = ("reactor_level", "separator_level", "stripper_level")  # XMEAS tags that are also set-points
 
 
 def _alarms(doc: dict) -> dict[str, dict]:
@@ -75,8 +74,8 @@ def _protections_on_sustained_alarm(doc: dict) -> dict | None:
 def _recentre_level(doc: dict) -> dict | None:
     setpoints = doc.get("controller", {}).get("setpoints", {})
     for alarm in _alarms(doc).values():
-        name = LEVEL_SETPOINT.get(alarm["tag"])
-        if name is None or name not in setpoints:
+        name = alarm["tag"]
+        if name not in LEVELS or name not in setpoints:
             continue
         t = tags.SETPOINTS[name]
         current = setpoints[name]["value"]

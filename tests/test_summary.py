@@ -26,9 +26,12 @@ def s1_window():
     s1 = load_suite(BENCHMARK).scenario("S1")
     loop = simulator_for(s1, 1, Config.BASELINE, 4.0)
     rec = loop.run(250, changes_for(s1))
-    t = rec.steps * 1.8 / 3600.0
-    keep = t >= t[-1] - 1.0
-    return t[keep][::20], rec.y[keep][::20], rec.diagnostics_at(len(rec.scan_steps) - 1)
+    from tep_casadi.disturbances import STEP_H
+    from tep_casadi.regulatory.closed_loop import STEPS_PER_SCAN
+
+    t = rec.steps * STEP_H
+    keep = (t >= t[-1] - 1.0) & (rec.steps % STEPS_PER_SCAN == 0)  # scan ends of the last hour
+    return t[keep], rec.y[keep], rec.diagnostics_at(len(rec.scan_steps) - 1)
 
 
 def test_trend_recovers_a_known_slope_and_its_error():
@@ -139,12 +142,18 @@ def test_scripted_rule_table():
 
 
 def test_scripted_on_a_real_summary(s1_window):
-    """The rule table reads the summary's own document, not a hand-made one."""
+    """The rule table reads the summary's own document, not a hand-made one: S1 at 2.5 h has
+    no alarm yet, so without a projection it holds and diagnoses none; told that holding
+    trips, it switches on the first protection."""
     from asm.scripted import supervise
 
     t, y, diag = s1_window
-    p, _ = supervise(build(_inputs(t, y, diag)).document)
-    assert p.action.kind in {"none", "activate", "procedure", "setpoint"}
+    quiet = build(_inputs(t, y, diag)).document
+    assert quiet["active_alarms"] == [] and supervise(quiet)[1] == "hold"
+    assert supervise(quiet)[0].diagnosis.value == "none"
+    held = Outcome(False, 3.0, "reactor_pressure_high", {"reactor_pressure_high": 0.0}, 53.0)
+    p, rule = supervise(build(_inputs(t, y, diag, held_projection=held)).document)
+    assert rule == "protections_on_sustained_alarm" and p.action.kind == "activate"
 
 
 @pytest.mark.slow

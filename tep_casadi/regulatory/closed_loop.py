@@ -139,6 +139,16 @@ class ScanRecord:
         """Typed diagnostics of the i-th recorded scan."""
         return ControllerDiagnostics.from_row(float(self.scan_steps[i] * STEP_H), self.diagnostics[i])
 
+    @classmethod
+    def concat(cls, parts: list["ScanRecord"]) -> "ScanRecord":
+        """One record of consecutive stretches (empty, with the right widths, for none)."""
+        if not parts:
+            return cls(np.empty(0, int), np.empty((0, len(tags.XMEAS))), np.empty((0, len(tags.TRUE_OUTPUTS))),
+                       np.empty((0, len(tags.XMV))), np.empty(0, int),
+                       np.empty((0, len(tags.CONTROLLER_DIAGNOSTICS))))
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                     ("steps", "y", "true", "xmv", "scan_steps", "diagnostics")))
+
 
 @dataclass
 class ClosedLoopSimulator:
@@ -207,15 +217,7 @@ class ClosedLoopSimulator:
                 self.set_setpoint(change.name, change.value)
             stop = end if not pending else max(scan + 1, min(end, int(np.ceil(pending[0].time_h / SCAN_H - 1e-9))))
             parts.append(self.advance(stop - scan))
-        return ScanRecord(
-            steps=np.concatenate([p.steps for p in parts]) if parts else np.empty(0, int),
-            y=np.concatenate([p.y for p in parts]) if parts else np.empty((0, len(tags.XMEAS))),
-            true=np.concatenate([p.true for p in parts]) if parts else np.empty((0, len(tags.TRUE_OUTPUTS))),
-            xmv=np.concatenate([p.xmv for p in parts]) if parts else np.empty((0, len(tags.XMV))),
-            scan_steps=np.concatenate([p.scan_steps for p in parts]) if parts else np.empty(0, int),
-            diagnostics=np.concatenate([p.diagnostics for p in parts]) if parts
-            else np.empty((0, len(tags.CONTROLLER_DIAGNOSTICS))),
-        )
+        return ScanRecord.concat(parts)
 
     def advance(self, n_scans: int) -> ScanRecord:
         """Run ``n_scans`` scans with the current set-points and configuration; stops at a trip."""
