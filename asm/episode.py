@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass, replace
 from enum import Enum
 from pathlib import Path
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -23,10 +23,11 @@ from asm.interface import Proposal, Reason, parse_proposal
 from asm.invocation import InvocationPolicy, InvocationState, decide, effective_at
 from asm.scripted import supervise
 from asm.summary import CONSTRAINED, TREND_WINDOW_H, RecentAction, Summary, SummaryInputs, build
+from asm.transcript import Transcript
 from asm.validator import ValidatorMode, ValidatorSettings, ValidatorState, validate
 from estimation.ekf import Estimate, PlantEKF, filter_record
 from estimation.residuals import GUARD_H, WINDOW_H, ResidualMonitor
-from estimation.whatif import predict, shadow_loop, state_from_estimate
+from estimation.whatif import Outcome, predict, shadow_loop, state_from_estimate
 from scenarios.episode import Config, EpisodeResult, endpoints, save_trajectory, simulator_for
 from scenarios.model import Diagnosis, Scenario, SetpointStep
 from tep_casadi import tags
@@ -42,24 +43,59 @@ class ShadowStart(str, Enum):
     ORACLE = "oracle"  # from the true plant state, its current disturbance signals held
 
 
-class Supervisor(Protocol):
-    """Anything that turns a summary (and, on a revision, the rejection reasons) into
-    proposal JSON text. The language model plugs in here."""
+@dataclass(frozen=True)
+class Request:
+    """One call of the supervisor: the summary, the what-if simulator (the shadow the
+    validator uses, from the same start), and on a revision the rejection reasons and the
+    supervisor's own previous reply (a language model continues its conversation)."""
 
-    def propose(self, summary: Summary, rejected: tuple[Reason, ...] = ()) -> str: ...
+    summary: Summary
+    time_h: float
+    what_if: Callable[[Action | None], Outcome]
+    rejected: tuple[Reason, ...] = ()
+    previous: "Reply | None" = None
+
+
+@dataclass(frozen=True)
+class Reply:
+    """Proposal JSON text, or a fault (the layer holds and records it); the transcript of
+    what the supervisor did; its opaque conversation state for a revision."""
+
+    text: str
+    fault: Reason | None = None
+    transcript: Transcript | None = None
+    state: object = None
+
+
+class Supervisor(Protocol):
+    """Anything that answers a request with a reply. The language model plugs in here."""
+
+    def propose(self, request: Request) -> Reply: ...
+
+
+class SupervisedConfig(Protocol):
+    """What an episode needs of a configuration (``scenarios.episode.Config`` or an
+    ``asm.llm.configs.ModelConfig``)."""
+
+    @property
+    def label(self) -> str: ...
+
+    @property
+    def validator_mode(self) -> str: ...
+
+    @property
+    def shadow_start(self) -> str: ...
 
 
 @dataclass(frozen=True)
 class ScriptedSupervisor:
     """The rule table; on a revision it holds (its rules have no alternative)."""
 
-    def propose(self, summary: Summary, rejected: tuple[Reason, ...] = ()) -> str:
-        if rejected:
-            p = Proposal.model_validate({"diagnosis": supervise(summary.document)[0].diagnosis,
-                                         "action": {"kind": "none"}})
-        else:
-            p = supervise(summary.document)[0]
-        return p.model_dump_json()
+    def propose(self, request: Request) -> Reply:
+        proposal, _ = supervise(request.summary.document)
+        if request.rejected:
+            proposal = Proposal.model_validate({"diagnosis": proposal.diagnosis, "action": {"kind": "none"}})
+        return Reply(proposal.model_dump_json())
 
 
 @dataclass(frozen=True)
@@ -132,7 +168,20 @@ def _active(controller: np.ndarray) -> dict[str, bool]:
             "overrides": controller[tags.CONTROLLER_STATES.index("overrides_on")] > 0.5}
 
 
-def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizon_h: float = 48.0,
+def _model_usage(transcripts: list[Transcript]) -> dict:
+    """Per-episode model usage and cost (empty for a supervisor without a model)."""
+    if not transcripts:
+        return {}
+    turns = [t for tr in transcripts for t in tr.turns]
+    provider = [tr.provider_cost_usd for tr in transcripts if tr.provider_cost_usd is not None]
+    return {"model_calls": len(turns), "model_input_tokens": sum(t.input_tokens + t.cache_read_tokens
+                                                                 + t.cache_write_tokens for t in turns),
+            "model_output_tokens": sum(t.output_tokens for t in turns),
+            "model_cost_usd": round(sum(tr.cost_usd for tr in transcripts), 6),
+            "provider_cost_usd": round(sum(provider), 6) if provider else None}
+
+
+def run_supervised_episode(scenario: Scenario, seed: int, config: SupervisedConfig, horizon_h: float = 48.0,
                            supervisor: Supervisor | None = None, settings: ValidatorSettings | None = None,
                            policy: InvocationPolicy = InvocationPolicy(), log_path: Path | None = None,
                            trajectory_path: Path | None = None,
@@ -157,7 +206,8 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
     a_state, inv, v_state = alarm_mod.AlarmState(), InvocationState(), ValidatorState()
     pending: tuple[float, Action] | None = None
     taken: list[_Taken] = []
-    log, diagnoses, accepted, rejected, shutdown = [], [], 0, 0, False
+    log, diagnoses, accepted, rejected, shutdown, faults = [], [], 0, 0, False, 0
+    transcripts: list[Transcript] = []
     for _ in range(n_scans):
         now = sim.state.time_h
         while changes and changes[0].time_h <= now + 1e-9:
@@ -216,17 +266,28 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
         reasons: tuple[Reason, ...] = ()
         entry = {"time_h": round(now, 6), "trigger": trigger.value, "summary": summ.document,
                  "summary_tokens": summ.tokens, "summary_dropped_tiers": list(summ.dropped_tiers), "attempts": []}
+        reply: Reply | None = None
         for attempt in range(2):  # the proposal and one revision
-            text = supervisor.propose(summ, reasons)
-            parsed = parse_proposal(text)
-            if isinstance(parsed, tuple):
-                verdict_ok, reasons, proposal = False, parsed, None
+            reply = supervisor.propose(Request(summ, now, shadow, reasons, reply))
+            record: dict = {"proposal": reply.text}
+            if reply.fault is not None:  # the supervisor could not decide: hold, and say why
+                faults += 1
+                record.update(accepted=False, held=True, reasons=[reply.fault.as_dict()])
             else:
-                proposal = parsed
-                verdict, v_state = validate(parsed, settings, v_state, now, sp, active, shadow)
-                verdict_ok, reasons = verdict.accepted, verdict.reasons
-            entry["attempts"].append({"proposal": text, "accepted": verdict_ok,
-                                      "reasons": [r.as_dict() for r in reasons]})
+                parsed = parse_proposal(reply.text)
+                if isinstance(parsed, tuple):
+                    verdict_ok, reasons, proposal = False, parsed, None
+                else:
+                    proposal = parsed
+                    verdict, v_state = validate(parsed, settings, v_state, now, sp, active, shadow)
+                    verdict_ok, reasons = verdict.accepted, verdict.reasons
+                record.update(accepted=verdict_ok, reasons=[r.as_dict() for r in reasons])
+            if reply.transcript is not None:
+                transcripts.append(reply.transcript)
+                record["transcript"] = reply.transcript.as_dict()
+            entry["attempts"].append(record)
+            if reply.fault is not None:
+                break
             if proposal is not None:
                 diagnoses.append(proposal.diagnosis)
             if verdict_ok:
@@ -252,12 +313,13 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
     truth_tags = set(scenario.diagnosis)
     final = diagnoses[-1] if diagnoses else Diagnosis.NONE
     return EpisodeResult(
-        scenario=scenario.id, scenario_class=scenario.scenario_class.value, seed=seed, config=config.value,
+        scenario=scenario.id, scenario_class=scenario.scenario_class.value, seed=seed, config=config.label,
         success=not trip and not shutdown, trip=trip, trip_reason=state.trip.reason,
         time_to_trip_h=round(state.trip_step * STEP_H, 6) if trip else None, shutdown_ordered=shutdown,
         hours_simulated=round(state.time_h, 6), wall_s=round(time.perf_counter() - t0, 4),
         invocations=len(log), accepted_actions=accepted, rejected_actions=rejected,
         final_diagnosis=final.value, final_diagnosis_correct=final in truth_tags,
         any_diagnosis_correct=any(d in truth_tags for d in diagnoses) or (not diagnoses and final in truth_tags),
+        supervisor_faults=faults, **_model_usage(transcripts),
         **endpoints(scenario, rec, horizon_h),
     )

@@ -54,6 +54,10 @@ class Config(str, Enum):
     SCRIPTED_ORACLE_NO_VALIDATOR = "scripted-oracle-no-validator"
 
     @property
+    def label(self) -> str:
+        return self.value
+
+    @property
     def regulatory(self) -> Configuration:
         return REFERENCE if self is Config.REFERENCE else BASELINE
 
@@ -96,7 +100,9 @@ class EpisodeResult(BaseModel):
     off_spec_product_kmol: float
     grade_offset_mol_pct: float | None
     commanded_pct_g: float
-    wall_s: float
+    # wall time is not part of the record (a replayed campaign is byte-identical); campaigns
+    # keep it in wall_times.json
+    wall_s: float | None = Field(default=None, exclude=True)
     # supervised configurations only (scoring, paper "Diagnosis and its scoring")
     invocations: int = 0
     accepted_actions: int = 0
@@ -104,6 +110,13 @@ class EpisodeResult(BaseModel):
     final_diagnosis: str | None = None
     final_diagnosis_correct: bool | None = None
     any_diagnosis_correct: bool | None = None
+    supervisor_faults: int = 0  # invocations where the supervisor could not decide and the layer held
+    # model configurations only: usage and cost from the responses (deterministic on replay)
+    model_calls: int | None = None
+    model_input_tokens: int | None = None
+    model_output_tokens: int | None = None
+    model_cost_usd: float | None = None  # from the price table
+    provider_cost_usd: float | None = None  # as the provider reported it, where it does
 
     def to_json(self) -> str:
         return self.model_dump_json(by_alias=True)

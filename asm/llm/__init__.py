@@ -1,0 +1,1 @@
+"""The language-model supervisor: configurations, provider adapters, the response cache, the tool loop."""

@@ -1,0 +1,185 @@
+"""The language-model supervisor: the tool loop of one invocation (paper, Methods:
+"Prompt", "Forward simulation").
+
+The model receives the two-part system prompt and the process-state summary; it may call
+``what_if(action)`` (the episode's shadow simulator, at most ``max_tool_calls`` times per
+invocation), then answers with one diagnosis and one action as JSON. Forced tool choice
+does not combine with extended thinking on Anthropic, so the decision is the parsed final
+message, with one re-prompt when it holds none. On a validator rejection the episode
+calls again with the reasons; the conversation continues for the one revision. A
+provider failure after the SDK's retries is a fault: the layer holds and records it. A
+replay miss is not a fault: it stops the campaign.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pydantic import TypeAdapter, ValidationError
+
+from asm.episode import Reply, Request
+from asm.interface import MAX_PROPOSAL_CHARS, Reason
+from asm.llm.adapters import Adapter, ProviderFault, ToolCall, Turn, Usage, adapter_for
+from asm.llm.cache import CacheMode, CachingTransport, ResponseStore
+from asm.llm.configs import ModelConfig, Price, prices
+from asm.prompt import SystemPrompt, system_prompt
+from asm.transcript import ModelTurn, ToolUse, Transcript
+from tep_casadi.regulatory.actions import Action
+
+_ACTION = TypeAdapter(Action)
+REPROMPT = ("Your last message held no decision. Answer now with exactly one JSON object of the form "
+            '{"diagnosis": "<tag>", "action": {...}} and nothing else.')
+TOOL_BUDGET_NOTE = "what-if budget for this invocation is spent; answer with your decision JSON now"
+
+
+def extract_decision(text: str) -> str | None:
+    """The last JSON object in ``text`` that has a diagnosis or an action (models wrap
+    their answer in prose or code fences); None when there is none."""
+    decoder = json.JSONDecoder()
+    found = None
+    i = text.find("{")
+    while i != -1:
+        try:
+            obj, end = decoder.raw_decode(text, i)
+        except json.JSONDecodeError:
+            i = text.find("{", i + 1)
+            continue
+        if isinstance(obj, dict) and ("diagnosis" in obj or "action" in obj):
+            found = text[i:end]
+        i = text.find("{", end)
+    return found
+
+
+def turn_cost_usd(usage: Usage, price: Price | None) -> float:
+    """Cost from the price table: uncached input, cache reads and writes, output (thinking included)."""
+    if price is None:
+        return 0.0
+    return (usage.input_tokens * price.input + usage.cache_read_tokens * price.cache_read
+            + usage.cache_write_tokens * price.cache_write + usage.output_tokens * price.output) / 1e6
+
+
+def action_schema() -> dict:
+    return _ACTION.json_schema()
+
+
+@dataclass
+class _Conversation:
+    """One invocation's conversation, carried from the proposal to its revision."""
+
+    messages: list[dict]
+    tool_calls_used: int = 0
+
+
+@dataclass
+class LLMSupervisor:
+    """One per episode (it names the episode in a replay miss)."""
+
+    config: ModelConfig
+    cache_dir: str | None
+    mode: CacheMode
+    replicate: int = 0
+    episode: str = ""
+    prompt: SystemPrompt = field(default_factory=system_prompt)
+    adapter: Adapter = field(init=False)
+    transport: CachingTransport = field(init=False)
+
+    def __post_init__(self) -> None:
+        store = None if self.cache_dir is None else ResponseStore(Path(self.cache_dir))
+        self.transport = CachingTransport(store, self.mode, self.config.provider.value, self.replicate, self.episode)
+        config = self.config
+        if self.mode is CacheMode.REPLAY:  # no network, no key, no retries
+            config = config.model_copy(update={"max_retries": 0})
+        self.adapter = adapter_for(config, self.prompt.text, action_schema(), self.transport,
+                                   api_key="replay-no-key" if self.mode is CacheMode.REPLAY else None)
+        self._price = prices().per_million_tokens.get(config.model)
+
+    def propose(self, request: Request) -> Reply:
+        notes: list[str] = []
+        turns: list[ModelTurn] = []
+        if request.previous is not None and isinstance(request.previous.state, _Conversation):
+            conv = request.previous.state
+            feedback = ("The validator rejected your proposal: "
+                        + json.dumps([r.as_dict() for r in request.rejected], separators=(",", ":"))
+                        + ". You may revise once: answer with one JSON object.")
+            conv.messages.append(self.adapter.user(feedback))
+            sent_from = len(conv.messages) - 1
+        else:
+            conv = _Conversation(self.adapter.start(f"Process-state summary at t = {request.time_h:.2f} h:\n"
+                                                    f"{request.summary.text}"))
+            sent_from = 0
+        reprompted = False
+        max_turns = self.config.max_tool_calls + 4
+        decision, fault = None, None
+        for _ in range(max_turns):
+            allow = conv.tool_calls_used < self.config.max_tool_calls
+            sent = tuple(m for m in conv.messages[sent_from:] if m.get("role") != "system")
+            try:
+                turn = self.adapter.complete(conv.messages, allow_tools=allow)
+            except ProviderFault as exc:
+                fault = Reason(exc.code, "provider", exc.detail)
+                break
+            conv.messages.append(turn.assistant_message)
+            uses = self._tools(turn, conv, request, notes)
+            turns.append(self._record(turn, sent, uses))
+            sent_from = len(conv.messages)
+            if turn.tool_calls:
+                conv.messages.extend(self.adapter.tool_results([(c, u.result, u.is_error)
+                                                                for c, u in zip(turn.tool_calls, uses)]))
+                continue
+            decision = extract_decision(turn.text)
+            if decision is not None:
+                break
+            why = "truncated at the output-token limit" if turn.truncated else "no decision JSON in the final message"
+            if reprompted:
+                fault = Reason("no_decision", "response", f"{why}, after one re-prompt")
+                break
+            notes.append(f"re-prompt: {why}")
+            reprompted = True
+            conv.messages.append(self.adapter.user(REPROMPT))
+        else:
+            fault = Reason("turn_limit", "response", f"no decision within {max_turns} turns")
+        if decision is not None and len(decision) > MAX_PROPOSAL_CHARS:
+            decision = decision[:MAX_PROPOSAL_CHARS + 1]  # the interface refuses it unread, with its reason
+        transcript = Transcript(self.config.name, self.config.model, self.prompt.part_a_sha256 + ":"
+                                + self.prompt.part_b_sha256, tuple(turns), decision,
+                                None if fault is None else fault.code, tuple(notes))
+        return Reply(decision or "", fault, transcript, conv)
+
+    def _tools(self, turn: Turn, conv: _Conversation, request: Request, notes: list[str]) -> tuple[ToolUse, ...]:
+        """Run the what-if for each call, within the invocation's budget; errors go back as tool results."""
+        uses = []
+        for call in turn.tool_calls:
+            uses.append(self._tool(call, conv, request, notes))
+        return tuple(uses)
+
+    def _tool(self, call: ToolCall, conv: _Conversation, request: Request, notes: list[str]) -> ToolUse:
+        if call.name != "what_if":
+            notes.append(f"unknown tool {call.name!r}")
+            conv.tool_calls_used += 1
+            return ToolUse(call.name, call.arguments, json.dumps({"error": "unknown_tool", "detail":
+                           f"no tool {call.name!r}; the only tool is what_if"}), True)
+        if conv.tool_calls_used >= self.config.max_tool_calls:
+            notes.append("tool budget exhausted")
+            return ToolUse(call.name, call.arguments, json.dumps({"error": "tool_budget_exhausted",
+                                                                  "detail": TOOL_BUDGET_NOTE}), True)
+        conv.tool_calls_used += 1
+        try:
+            args = json.loads(call.arguments) if call.arguments.strip() else {}
+            if isinstance(args, dict) and isinstance(args.get("action"), dict):
+                args = args["action"]  # models often wrap the action in its own key
+            action = _ACTION.validate_python(args)
+        except (ValueError, ValidationError) as exc:
+            detail = exc.errors()[0]["msg"] if isinstance(exc, ValidationError) else str(exc)
+            return ToolUse(call.name, call.arguments, json.dumps({"error": "not_in_interface",
+                                                                  "detail": str(detail)[:200]}), True)
+        outcome = request.what_if(action)
+        return ToolUse(call.name, call.arguments, json.dumps(outcome.as_dict(), sort_keys=True), False)
+
+    def _record(self, turn: Turn, sent: tuple[dict, ...], uses: tuple[ToolUse, ...]) -> ModelTurn:
+        u = turn.usage
+        return ModelTurn(turn.request_key, sent, turn.cached, turn.latency_s, turn.stop_reason, turn.text,
+                         turn.thinking, uses, u.input_tokens, u.output_tokens, u.cache_read_tokens,
+                         u.cache_write_tokens, u.reasoning_tokens, turn_cost_usd(u, self._price),
+                         u.provider_cost_usd)
