@@ -18,6 +18,60 @@ def _cmd_asm_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_describe(args: argparse.Namespace) -> int:
+    """Part B of the prompt, generated from the plant configuration."""
+    from asm.prompt import describe_json, part_b_document, part_b_text
+
+    print(describe_json() if args.json else part_b_text(part_b_document()), end="" if not args.json else "\n")
+    return 0
+
+
+def _cmd_prompt_freeze(args: argparse.Namespace) -> int:
+    from asm.prompt import freeze_part_a
+
+    record = freeze_part_a()
+    print(f"prompt Part A frozen: sha256 {record.part_a_sha256} ({record.frozen_utc})")
+    return 0
+
+
+def _cmd_models(args: argparse.Namespace) -> int:
+    from asm.llm.configs import configurations
+
+    rows = [c.model_dump(mode="json") for c in configurations().values()]
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        for c in rows:
+            print(f"{c['name']:<28} {c['provider']:<11} {c['model']:<28} effort {c['effort']}, validator {c['validator']}")
+    return 0
+
+
+def _cmd_local_server(args: argparse.Namespace) -> int:
+    """Serve the local model until interrupted (the `local` configuration talks to it)."""
+    from asm.llm.local import LocalModelMissing, local_server
+
+    try:
+        with local_server(args.port) as url:
+            print(f"local model serving on {url}; Ctrl-C stops it", flush=True)
+            try:
+                import time
+
+                while True:
+                    time.sleep(3600)
+            except KeyboardInterrupt:
+                return 0
+    except LocalModelMissing as exc:
+        raise plant_cli.BadInput(str(exc)) from None
+    return 0
+
+
+def _cmd_llm_bench(args: argparse.Namespace) -> int:
+    from asm.llm.bench import run_llm_benchmark
+
+    print(json.dumps(run_llm_benchmark(repeats=args.repeats), indent=None if args.json else 2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = estimation_cli.build_parser()
     sub = plant_cli.subcommands(parser)
@@ -25,6 +79,21 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=15)
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(func=_cmd_asm_bench)
+    desc = sub.add_parser("describe", help="print Part B of the prompt (the process description)")
+    desc.add_argument("--json", action="store_true")
+    desc.set_defaults(func=_cmd_describe)
+    freeze = sub.add_parser("prompt-freeze", help="record Part A's hash after a reviewed change")
+    freeze.set_defaults(func=_cmd_prompt_freeze)
+    models = sub.add_parser("models", help="list the model configurations")
+    models.add_argument("--json", action="store_true")
+    models.set_defaults(func=_cmd_models)
+    local = sub.add_parser("local-server", help="serve the local model (SmolLM2-135M) on loopback")
+    local.add_argument("--port", type=int, default=8089)
+    local.set_defaults(func=_cmd_local_server)
+    llm_bench = sub.add_parser("llm-bench", help="time the model layer per invocation, provider excluded")
+    llm_bench.add_argument("--repeats", type=int, default=20)
+    llm_bench.add_argument("--json", action="store_true")
+    llm_bench.set_defaults(func=_cmd_llm_bench)
     return parser
 
 

@@ -49,8 +49,9 @@ def sha256(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def part_a(path: Path = PART_A, freeze: Path = FREEZE) -> str:
+def part_a(path: Path | None = None, freeze: Path | None = None) -> str:
     """Part A, refused when its hash differs from the freeze."""
+    path, freeze = path or PART_A, freeze or FREEZE
     text = path.read_text(encoding="utf-8")
     try:
         frozen = PromptFreeze.model_validate_json(freeze.read_text())
@@ -63,8 +64,9 @@ def part_a(path: Path = PART_A, freeze: Path = FREEZE) -> str:
     return text
 
 
-def freeze_part_a(path: Path = PART_A, freeze: Path = FREEZE) -> PromptFreeze:
+def freeze_part_a(path: Path | None = None, freeze: Path | None = None) -> PromptFreeze:
     """Record Part A's current hash (a deliberate act: the results before and after differ)."""
+    path, freeze = path or PART_A, freeze or FREEZE
     record = PromptFreeze(part_a_sha256=sha256(path.read_text(encoding="utf-8")),
                           frozen_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"))
     tmp = freeze.with_suffix(".tmp")

@@ -220,7 +220,7 @@ def sensitivity_table(configuration: Configuration, setpoints: np.ndarray | None
     tmp = path.with_suffix(".tmp")
     tmp.write_text(table.to_json())
     tmp.replace(path)
-    return table
+    return SensitivityTable(**json.loads(table.to_json()))  # the cached form: one key order, computed or read
 
 
 def render_text(table: SensitivityTable, threshold: float = 1e-6) -> str:

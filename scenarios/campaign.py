@@ -21,10 +21,12 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from dataclasses import asdict, dataclass
 from typing import Callable, Iterable
 
 from pydantic import BaseModel, ConfigDict, ValidationError
@@ -52,7 +54,7 @@ class FrozenManifest(BaseModel):
 
 
 class CampaignManifest(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", protected_namespaces=())
     suite: str
     suite_sha256: str
     unfrozen: bool
@@ -63,6 +65,23 @@ class CampaignManifest(BaseModel):
     horizon_h: float
     seeds: tuple[int, ...]
     class_a_non_inferiority_margin: float | None
+    # the two prompt parts' hashes (asm.prompt), in every campaign; model configurations also
+    # record the configuration itself and how responses were obtained
+    prompt_part_a_sha256: str | None = None
+    prompt_part_b_sha256: str | None = None
+    model: dict | None = None
+    cache_mode: str | None = None
+    replicate: int | None = None
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """How a model configuration's campaign reaches its model: the response cache
+    directory, the mode (record, replay, off) and the replicate index of the cache key."""
+
+    cache_dir: str | None = None
+    mode: str = "record"
+    replicate: int = 0
 
 
 def atomic_write(path: Path, text: str) -> None:
@@ -113,28 +132,60 @@ def episode_key(scenario_id: str, seed: int) -> str:
     return f"{scenario_id}_seed{seed}"
 
 
-def _episode_job(scenario_json: str, seed: int, config: str, horizon_h: float, trajectory: str | None) -> str:
-    """Worker entry point (top level, so any executor can pickle it)."""
+def resolve_config(name: str) -> Config | str:
+    """A non-model configuration, or the name of a model configuration (asm/data/models.json)."""
+    try:
+        return Config(name)
+    except ValueError:
+        pass
+    from asm.llm.configs import configurations  # the model layer sits above the suite
+
+    if name in configurations():
+        return name
+    raise CampaignError(f"unknown config {name!r} (one of {', '.join([c.value for c in Config] + list(configurations()))})")
+
+
+def _label(config: Config | str) -> str:
+    return config.value if isinstance(config, Config) else config
+
+
+def _episode_job(scenario_json: str, seed: int, config: str, horizon_h: float, trajectory: str | None,
+                 model: str | None = None) -> str:
+    """Worker entry point (top level, so any executor can pickle it): the episode record
+    and its wall time, as JSON."""
+    t0 = time.perf_counter()
     scenario = Scenario.model_validate_json(scenario_json)
     path = None if trajectory is None else Path(trajectory)
-    cfg = Config(config)
-    if cfg.supervised:  # the ASM layer sits above the suite; imported only where it is used
+    log = None if path is None else path.with_name(path.name.removesuffix(".npz") + ".log.jsonl")
+    resolved = resolve_config(config)
+    if isinstance(resolved, str):
+        from asm.llm.run import run_model_episode
+
+        opts = ModelOptions(**json.loads(model or "{}"))
+        result = run_model_episode(scenario, seed, resolved, horizon_h, opts.cache_dir, opts.mode, opts.replicate,
+                                   trajectory_path=path, log_path=log)
+    elif resolved.supervised:  # the ASM layer sits above the suite; imported only where it is used
         from asm.episode import run_supervised_episode
 
-        log = None if path is None else path.with_name(path.name.removesuffix(".npz") + ".log.jsonl")
-        return run_supervised_episode(scenario, seed, cfg, horizon_h, trajectory_path=path, log_path=log).to_json()
-    return run_episode(scenario, seed, cfg, horizon_h, trajectory_path=path).to_json()
+        result = run_supervised_episode(scenario, seed, resolved, horizon_h, trajectory_path=path, log_path=log)
+    else:
+        result = run_episode(scenario, seed, resolved, horizon_h, trajectory_path=path)
+    return json.dumps({"result": json.loads(result.to_json()), "wall_s": round(time.perf_counter() - t0, 4)})
 
 
-def run_episodes(suite: Suite, jobs: Iterable[tuple[Scenario, int, Config]], executor: Executor,
-                 on_result: Callable[[EpisodeResult], None], trajectories: Path | None = None) -> None:
+def run_episodes(suite: Suite, jobs: Iterable[tuple[Scenario, int, Config | str]], executor: Executor,
+                 on_result: Callable[[EpisodeResult, float], None], trajectories: Path | None = None,
+                 model: ModelOptions | None = None) -> None:
     """Run episodes on ``executor``; with ``trajectories`` each episode also saves its
     decimated trajectory there (every tag, 0.1 h) as <scenario>_seed<n>.npz."""
-    futures = [executor.submit(_episode_job, s.model_dump_json(by_alias=True), seed, cfg.value, suite.horizon_h,
-                               None if trajectories is None else str(trajectories / f"{episode_key(s.id, seed)}.npz"))
+    opts = None if model is None else json.dumps(asdict(model))
+    futures = [executor.submit(_episode_job, s.model_dump_json(by_alias=True), seed, _label(cfg), suite.horizon_h,
+                               None if trajectories is None else str(trajectories / f"{episode_key(s.id, seed)}.npz"),
+                               opts)
                for s, seed, cfg in jobs]
     for fut in as_completed(futures):
-        on_result(EpisodeResult.model_validate_json(fut.result()))
+        out = json.loads(fut.result())
+        on_result(EpisodeResult.model_validate(out["result"]), out["wall_s"])
 
 
 class Progress:
@@ -175,17 +226,42 @@ def _ordered(suite: Suite, results: dict[str, EpisodeResult]) -> list[EpisodeRes
             if episode_key(s.id, seed) in results]
 
 
-def run_campaign(config: Config, out: Path, suite_path: Path = BENCHMARK, workers: int = 2, resume: bool = False,
-                 unfrozen: bool = False, executor: Executor | None = None, progress_stream=sys.stderr) -> dict:
-    """Run (or resume) a campaign; returns the summary."""
+def _prompt_hashes() -> dict[str, str]:
+    """Both prompt parts' hashes; a Part A changed since its freeze is refused here."""
+    from asm.prompt import PromptError, system_prompt  # the layer above the suite owns the prompt
+
+    try:
+        return system_prompt().hashes()
+    except PromptError as exc:
+        raise CampaignError(str(exc)) from None
+
+
+def run_campaign(config: Config | str, out: Path, suite_path: Path = BENCHMARK, workers: int = 2,
+                 resume: bool = False, unfrozen: bool = False, executor: Executor | None = None,
+                 progress_stream=sys.stderr, model: ModelOptions | None = None) -> dict:
+    """Run (or resume) a campaign; returns the summary. ``config`` is a non-model
+    configuration or a model configuration's name (then ``model`` says how responses are
+    obtained; its key, cache and mode are checked before anything is written)."""
+    config = resolve_config(config) if isinstance(config, str) else config
+    label = _label(config)
     suite = load_suite(suite_path)
     frozen = check_frozen(suite, unfrozen)
+    model_record = None
+    if isinstance(config, str):
+        from asm.llm.run import preflight
+
+        model = model or ModelOptions()
+        model_record = preflight(config, model)
+    else:
+        model = None
     out = Path(out)
     manifest = CampaignManifest(
-        suite=suite.name, suite_sha256=suite.sha256(), unfrozen=frozen is None, config=config.value,
+        suite=suite.name, suite_sha256=suite.sha256(), unfrozen=frozen is None, config=label,
         package_version=_package_version(), git_commit=_git_commit(),
         created_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"), horizon_h=suite.horizon_h,
         seeds=suite.seeds, class_a_non_inferiority_margin=None if frozen is None else frozen.class_a_non_inferiority_margin,
+        **_prompt_hashes(), model=model_record, cache_mode=None if model is None else model.mode,
+        replicate=None if model is None else model.replicate,
     )
     if (out / "manifest.json").exists():
         try:
@@ -195,8 +271,12 @@ def run_campaign(config: Config, out: Path, suite_path: Path = BENCHMARK, worker
         if old.suite_sha256 != manifest.suite_sha256:
             raise CampaignError(f"{out} holds a campaign of suite hash {old.suite_sha256}, not {manifest.suite_sha256}; "
                                 "use another directory")
-        if old.config != config.value:
-            raise CampaignError(f"{out} holds a campaign of config {old.config!r}, not {config.value!r}")
+        if old.config != label:
+            raise CampaignError(f"{out} holds a campaign of config {old.config!r}, not {label!r}")
+        for field in ("prompt_part_a_sha256", "prompt_part_b_sha256", "model", "replicate"):
+            if getattr(old, field) != getattr(manifest, field):
+                raise CampaignError(f"{out} was run with {field} {getattr(old, field)!r}, now {getattr(manifest, field)!r}; "
+                                    "a campaign cannot mix them: use another directory")
         if not resume:
             raise CampaignError(f"{out} already holds a campaign; pass --resume to continue it")
         manifest = old
@@ -207,14 +287,17 @@ def run_campaign(config: Config, out: Path, suite_path: Path = BENCHMARK, worker
     atomic_write(out / "manifest.json", manifest.model_dump_json(indent=2))
 
     results = read_episode_files(out)
+    walls = _read_wall_times(out)
     jobs = [(s, seed, config) for s in suite.scenarios for seed in suite.seeds
             if episode_key(s.id, seed) not in results]
     bar = Progress(len(suite.scenarios) * len(suite.seeds), len(results), progress_stream)
 
-    def keep(result: EpisodeResult) -> None:
+    def keep(result: EpisodeResult, wall_s: float) -> None:
         key = episode_key(result.scenario, result.seed)
         atomic_write(out / "episodes" / f"{key}.json", result.to_json())
         results[key] = result
+        walls[key] = wall_s
+        atomic_write(out / WALL_TIMES, json.dumps(dict(sorted(walls.items())), indent=1))
         write_jsonl(out / "episodes.jsonl", _ordered(suite, results))
         bar.update(result)
 
@@ -222,7 +305,7 @@ def run_campaign(config: Config, out: Path, suite_path: Path = BENCHMARK, worker
         own = executor is None
         ex = executor or ProcessPoolExecutor(max_workers=max(1, workers))
         try:
-            run_episodes(suite, jobs, ex, keep, trajectories=out / "trajectories")
+            run_episodes(suite, jobs, ex, keep, trajectories=out / "trajectories", model=model)
         finally:
             if own:
                 ex.shutdown()
@@ -233,6 +316,19 @@ def run_campaign(config: Config, out: Path, suite_path: Path = BENCHMARK, worker
     atomic_write(out / "summary.json", json.dumps(summary, indent=2))
     atomic_write(out / "table.md", table_row_markdown([summary]))
     return summary
+
+
+WALL_TIMES = "wall_times.json"  # seconds per episode: wall time is kept out of episodes.jsonl
+
+
+def _read_wall_times(out: Path) -> dict[str, float]:
+    path = out / WALL_TIMES
+    if not path.exists():
+        return {}
+    try:
+        return {str(k): float(v) for k, v in json.loads(path.read_text()).items()}
+    except (ValueError, AttributeError) as exc:
+        raise CampaignError(f"{path} is not a wall-time record: {exc}") from None
 
 
 def write_jsonl(path: Path, episodes: list[EpisodeResult]) -> None:
@@ -261,8 +357,22 @@ def summarize(suite: Suite, episodes: list[EpisodeResult], manifest: CampaignMan
         "mean_grade_offset_class_q_mol_pct": None if not offsets else round(sum(offsets) / len(offsets), 3),
         "mean_operating_cost_usd_per_h": round(sum(e.mean_operating_cost_usd_per_h for e in episodes) / max(1, len(episodes)), 3),
         **_scoring(suite, episodes),
-        "model_cost_usd_per_episode": None,
+        **_model_costs(episodes),
     }
+
+
+def _model_costs(episodes: list[EpisodeResult]) -> dict:
+    """Model cost and usage per episode (None for configurations without a model)."""
+    rows = [e for e in episodes if e.model_cost_usd is not None]
+    mean = lambda key: None if not rows else round(sum(getattr(e, key) or 0 for e in rows) / len(rows), 6)  # noqa: E731
+    provider = [e.provider_cost_usd for e in rows if e.provider_cost_usd is not None]
+    return {"model_cost_usd_per_episode": mean("model_cost_usd"),
+            "model_cost_usd_campaign": None if not rows else round(sum(e.model_cost_usd for e in rows), 4),
+            "provider_cost_usd_campaign": round(sum(provider), 4) if provider else None,
+            "model_calls_per_episode": mean("model_calls"),
+            "model_input_tokens_per_episode": mean("model_input_tokens"),
+            "model_output_tokens_per_episode": mean("model_output_tokens"),
+            "supervisor_faults": sum(e.supervisor_faults for e in episodes)}
 
 
 def _scoring(suite: Suite, episodes: list[EpisodeResult]) -> dict:

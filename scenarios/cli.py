@@ -13,16 +13,8 @@ from pathlib import Path
 
 from tep_casadi import cli as plant_cli
 
-from scenarios.campaign import BENCHMARK, CampaignError, run_campaign
+from scenarios.campaign import BENCHMARK, CampaignError, ModelOptions, resolve_config, run_campaign
 from scenarios.episode import Config
-
-
-def _config(text: str) -> Config:
-    try:
-        return Config(text)
-    except ValueError:
-        raise plant_cli.BadInput(f"argument --config: unknown config {text!r} "
-                                 f"(one of {', '.join(c.value for c in Config)})") from None
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -45,9 +37,12 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    config = _config(args.config)
+    config = resolve_config(args.config)
+    model = ModelOptions(cache_dir=args.cache, mode=args.mode, replicate=args.replicate)
+    if isinstance(config, Config) and (args.cache is not None or args.replicate):
+        raise plant_cli.BadInput(f"--cache and --replicate apply to model configurations, not {config.value}")
     summary = run_campaign(config, Path(args.out), Path(args.suite), workers=args.workers, resume=args.resume,
-                           unfrozen=args.unfrozen)
+                           unfrozen=args.unfrozen, model=model if isinstance(config, str) else None)
     print(json.dumps(summary) if args.json else (Path(args.out) / "table.md").read_text())
     return 0
 
@@ -69,7 +64,12 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--json", action="store_true")
     cal.set_defaults(func=_cmd_calibrate)
     camp = sub.add_parser("campaign", help="run a configuration on every (scenario, seed); resumable")
-    camp.add_argument("--config", required=True, help="one of: " + ", ".join(c.value for c in Config))
+    camp.add_argument("--config", required=True, help="one of: " + ", ".join(c.value for c in Config)
+                      + ", or a model configuration (tep-asm models)")
+    camp.add_argument("--cache", default=None, help="response cache directory (model configurations)")
+    camp.add_argument("--mode", default="record", choices=("record", "replay", "off"),
+                      help="record: cached or live, live responses stored; replay: cache only, no network; off")
+    camp.add_argument("--replicate", type=int, default=0, help="replicate index in the cache key (never sent)")
     camp.add_argument("--out", required=True, help="campaign directory")
     camp.add_argument("--workers", type=int, default=2)
     camp.add_argument("--resume", action="store_true", help="continue a campaign in --out")

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import httpx2 as httpx
 
+from scenarios.campaign import CampaignError
+
 
 class CacheMode(str, Enum):
     RECORD = "record"
@@ -35,8 +37,9 @@ class CacheMode(str, Enum):
     OFF = "off"
 
 
-class CacheMiss(Exception):
-    """A replayed request that was never recorded: names the key and the episode."""
+class CacheMiss(CampaignError):
+    """A replayed request that was never recorded: names the key and the episode (it stops
+    the campaign; it is never taken for a provider fault)."""
 
 
 def canonical_request(provider: str, path: str, body: bytes, replicate: int) -> str:

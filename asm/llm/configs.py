@@ -77,7 +77,11 @@ class ModelConfig(BaseModel):
 
     @property
     def url(self) -> str:
-        return self.base_url or self.provider.default_base_url
+        """The base URL: ``$TEP_ASM_<PROVIDER>_BASE_URL`` (a proxy, a moved local server, a
+        test double), else the configuration's, else the provider's. The cache key holds the
+        endpoint path, not the host, so a moved server replays the same."""
+        return (os.environ.get(f"TEP_ASM_{self.provider.name}_BASE_URL") or self.base_url
+                or self.provider.default_base_url)
 
     def api_key(self) -> str:
         """The key from the environment (a local server needs none)."""

@@ -13,6 +13,7 @@ replay miss is not a fault: it stops the campaign.
 
 from __future__ import annotations
 
+import html
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +37,15 @@ TOOL_BUDGET_NOTE = "what-if budget for this invocation is spent; answer with you
 
 def extract_decision(text: str) -> str | None:
     """The last JSON object in ``text`` that has a diagnosis or an action (models wrap
-    their answer in prose or code fences); None when there is none."""
+    their answer in prose, code fences, or, imitating a server's escaped template, HTML
+    entities); None when there is none."""
+    found = _last_object(text)
+    if found is None and "&" in text:
+        found = _last_object(html.unescape(text))
+    return found
+
+
+def _last_object(text: str) -> str | None:
     decoder = json.JSONDecoder()
     found = None
     i = text.find("{")
