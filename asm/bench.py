@@ -46,7 +46,20 @@ def _median_ms(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def run_asm_benchmark(repeats: int = 15) -> AsmBenchmark:
+@dataclass(frozen=True)
+class S1Fixture:
+    """S1 at 3 h under the baseline: a summary's inputs and the shadow's start."""
+
+    inputs: SummaryInputs
+    loop: object
+    setpoints: dict[str, float]
+    w: np.ndarray
+
+    def predict(self, action):
+        return predict(self.loop.state, self.loop.controller.copy(), self.loop.setpoints, action, 6.0, self.w)
+
+
+def s1_fixture() -> S1Fixture:
     from scenarios.campaign import BENCHMARK
     from scenarios.episode import Config, changes_for, simulator_for
     from scenarios.model import load_suite
@@ -62,24 +75,30 @@ def run_asm_benchmark(repeats: int = 15) -> AsmBenchmark:
     sp = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
     diag = rec.diagnostics_at(len(rec.scan_steps) - 1)
     inp = SummaryInputs(time_h=t[keep], xmeas=rec.y[keep], alarms=a, setpoints=sp, saturated=diag.saturated)
+    w = loop.plant.disturbances.signals(np.array([loop.state.step]))[0, 0]
+    return S1Fixture(inp, loop, sp, w)
+
+
+PROPOSAL = {"diagnosis": "feed_composition_upset", "action": {"kind": "activate", "component": "trims"}}
+OFF = {"trims": False, "overrides": False}
+
+
+def run_asm_benchmark(repeats: int = 15) -> AsmBenchmark:
+    fx = s1_fixture()
+    inp, sp = fx.inputs, fx.setpoints
     build(inp)
     summary_ms = _median_ms(lambda: build(inp), 20 * repeats)
-    w = loop.plant.disturbances.signals(np.array([loop.state.step]))[0, 0]
-    truth, controller = loop.state, loop.controller.copy()
-    proposal = Proposal.model_validate({"diagnosis": "feed_composition_upset",
-                                        "action": {"kind": "activate", "component": "trims"}})
-    off = {"trims": False, "overrides": False}
+    proposal = Proposal.model_validate(PROPOSAL)
 
     def once():
-        return validate(proposal, ValidatorSettings(), ValidatorState(), 3.0, sp, off,
-                        lambda act: predict(truth, controller, loop.setpoints, act, 6.0, w))[0]
+        return validate(proposal, ValidatorSettings(), ValidatorState(), 3.0, sp, OFF, fx.predict)[0]
 
     verdict = once()  # compiles and caches the shadow's loops
-    held = predict(truth, controller, loop.setpoints, None, 6.0, w)
+    held = fx.predict(None)
 
     def in_episode():
-        return validate(proposal, ValidatorSettings(), ValidatorState(), 3.0, sp, off,
-                        lambda act: held if act is None else predict(truth, controller, loop.setpoints, act, 6.0, w))
+        return validate(proposal, ValidatorSettings(), ValidatorState(), 3.0, sp, OFF,
+                        lambda act: held if act is None else fx.predict(act))
 
     return AsmBenchmark(summary_ms=round(summary_ms, 3), summary_tokens=build(inp).tokens,
                         validation_ms=round(_median_ms(once, repeats), 2), validation_accepted=verdict.accepted,

@@ -65,6 +65,21 @@ def _cmd_local_server(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_stub_provider(args: argparse.Namespace) -> int:
+    """Serve the rule-following stand-in provider until interrupted."""
+    import time
+
+    from asm.llm.stub import stub_provider
+
+    with stub_provider(args.port) as url:
+        print(f"stand-in provider (OpenAI wire format) on {url}; point TEP_ASM_OPENROUTER_BASE_URL at it", flush=True)
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            return 0
+
+
 def _cmd_llm_bench(args: argparse.Namespace) -> int:
     from asm.llm.bench import run_llm_benchmark
 
@@ -90,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     local = sub.add_parser("local-server", help="serve the local model (SmolLM2-135M) on loopback")
     local.add_argument("--port", type=int, default=8089)
     local.set_defaults(func=_cmd_local_server)
+    stub = sub.add_parser("stub-provider", help="serve a rule-following stand-in provider (no model) on loopback")
+    stub.add_argument("--port", type=int, default=8090)
+    stub.set_defaults(func=_cmd_stub_provider)
     llm_bench = sub.add_parser("llm-bench", help="time the model layer per invocation, provider excluded")
     llm_bench.add_argument("--repeats", type=int, default=20)
     llm_bench.add_argument("--json", action="store_true")

@@ -158,7 +158,7 @@ def _episode_job(scenario_json: str, seed: int, config: str, horizon_h: float, t
     path = None if trajectory is None else Path(trajectory)
     log = None if path is None else path.with_name(path.name.removesuffix(".npz") + ".log.jsonl")
     resolved = resolve_config(config)
-    if isinstance(resolved, str):
+    if not isinstance(resolved, Config):
         from asm.llm.run import run_model_episode
 
         opts = ModelOptions(**json.loads(model or "{}"))
@@ -242,12 +242,12 @@ def run_campaign(config: Config | str, out: Path, suite_path: Path = BENCHMARK, 
     """Run (or resume) a campaign; returns the summary. ``config`` is a non-model
     configuration or a model configuration's name (then ``model`` says how responses are
     obtained; its key, cache and mode are checked before anything is written)."""
-    config = resolve_config(config) if isinstance(config, str) else config
+    config = config if isinstance(config, Config) else resolve_config(config)
     label = _label(config)
     suite = load_suite(suite_path)
     frozen = check_frozen(suite, unfrozen)
     model_record = None
-    if isinstance(config, str):
+    if not isinstance(config, Config):
         from asm.llm.run import preflight
 
         model = model or ModelOptions()

@@ -42,7 +42,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     if isinstance(config, Config) and (args.cache is not None or args.replicate):
         raise plant_cli.BadInput(f"--cache and --replicate apply to model configurations, not {config.value}")
     summary = run_campaign(config, Path(args.out), Path(args.suite), workers=args.workers, resume=args.resume,
-                           unfrozen=args.unfrozen, model=model if isinstance(config, str) else None)
+                           unfrozen=args.unfrozen, model=None if isinstance(config, Config) else model)
     print(json.dumps(summary) if args.json else (Path(args.out) / "table.md").read_text())
     return 0
 

@@ -103,6 +103,16 @@ def _fault(exc: Exception, transport: CachingTransport) -> Exception:
     return ProviderFault("provider_response_invalid", f"{type(exc).__name__}: {str(exc)[:200]}")
 
 
+def _call(request, transport: CachingTransport):
+    """The SDK call; its errors, and a body it cannot parse, become faults."""
+    try:
+        return request()
+    except (anthropic.APIError, openai.APIError, CacheMiss) as exc:
+        raise _fault(exc, transport) from None
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:  # a 2xx body that is not the wire format
+        raise ProviderFault("provider_response_invalid", f"{type(exc).__name__}: {str(exc)[:200]}") from None
+
+
 @dataclass
 class AnthropicAdapter:
     config: ModelConfig
@@ -135,10 +145,7 @@ class AnthropicAdapter:
             kwargs["output_config"] = {"effort": self.config.effort.value}
         elif self.config.temperature is not None:
             kwargs["temperature"] = self.config.temperature
-        try:
-            resp = self.client.messages.create(**kwargs)
-        except (anthropic.APIError, CacheMiss) as exc:
-            raise _fault(exc, self.transport) from None
+        resp = _call(lambda: self.client.messages.create(**kwargs), self.transport)
         content, text, thinking, calls = [], [], [], []
         for block in resp.content:
             kind = block.type
@@ -205,10 +212,7 @@ class OpenAICompatibleAdapter:
             if self.config.provider_order:
                 extra["provider"] = {"order": list(self.config.provider_order), "allow_fallbacks": False}
             extra["usage"] = {"include": True}
-        try:
-            resp = self.client.chat.completions.create(**kwargs, extra_body=extra or None)
-        except (openai.APIError, CacheMiss) as exc:
-            raise _fault(exc, self.transport) from None
+        resp = _call(lambda: self.client.chat.completions.create(**kwargs, extra_body=extra or None), self.transport)
         if not getattr(resp, "choices", None):
             raise ProviderFault("provider_response_invalid", "the response has no choices")
         choice = resp.choices[0]

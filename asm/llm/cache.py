@@ -154,7 +154,7 @@ class CachingTransport(httpx.BaseTransport):
         t0 = time.perf_counter()
         response = self.inner.handle_request(request)
         raw = response.read()
-        latency = time.perf_counter() - t0
+        latency = round(time.perf_counter() - t0, 4)  # as stored, so a replay reports the same figure
         content_type = response.headers.get("content-type", "application/json")
         with self._lock:
             self.last = Exchange(key, False, latency, response.status_code)

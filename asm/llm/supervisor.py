@@ -90,6 +90,7 @@ class LLMSupervisor:
     mode: CacheMode
     replicate: int = 0
     episode: str = ""
+    api_key: str | None = None  # None: from the environment (replay needs none)
     prompt: SystemPrompt = field(default_factory=system_prompt)
     adapter: Adapter = field(init=False)
     transport: CachingTransport = field(init=False)
@@ -101,7 +102,7 @@ class LLMSupervisor:
         if self.mode is CacheMode.REPLAY:  # no network, no key, no retries
             config = config.model_copy(update={"max_retries": 0})
         self.adapter = adapter_for(config, self.prompt.text, action_schema(), self.transport,
-                                   api_key="replay-no-key" if self.mode is CacheMode.REPLAY else None)
+                                   api_key="replay-no-key" if self.mode is CacheMode.REPLAY else self.api_key)
         self._price = prices().per_million_tokens.get(config.model)
 
     def propose(self, request: Request) -> Reply:
@@ -128,6 +129,9 @@ class LLMSupervisor:
                 turn = self.adapter.complete(conv.messages, allow_tools=allow)
             except ProviderFault as exc:
                 fault = Reason(exc.code, "provider", exc.detail)
+                break
+            except (ValueError, TypeError, KeyError, AttributeError) as exc:  # a body the SDK took but we cannot read
+                fault = Reason("provider_response_invalid", "provider", f"{type(exc).__name__}: {str(exc)[:200]}")
                 break
             conv.messages.append(turn.assistant_message)
             uses = self._tools(turn, conv, request, notes)

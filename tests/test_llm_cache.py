@@ -1,0 +1,93 @@
+"""The response cache: content addressing, record and replay, atomic and parallel-safe,
+a replay miss names its key and episode and touches no network."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import pytest
+
+from asm.llm.cache import CacheMiss, CacheMode, Entry, ResponseStore, canonical_request, request_key
+from fake_provider import FakeProvider, Reply, anthropic_message, anthropic_text, openai_completion
+from llm_support import decision_text, request, supervisor
+
+
+@pytest.fixture(autouse=True)
+def keys(monkeypatch):
+    monkeypatch.setenv("ANTHROPIC_API_KEY", "sk-ant-test")
+    monkeypatch.setenv("OPENROUTER_API_KEY", "sk-or-test")
+
+
+def test_key_is_canonical_and_replicate_counts():
+    a = canonical_request("anthropic", "/v1/messages", b'{"b": 1, "a": [1, 2]}', 0)
+    b = canonical_request("anthropic", "/v1/messages", b'{"a":[1,2],"b":1}', 0)
+    assert a == b and request_key(a) == request_key(b)  # formatting and key order do not matter
+    assert request_key(canonical_request("anthropic", "/v1/messages", b'{"a":[1,2],"b":1}', 1)) != request_key(a)
+    assert request_key(canonical_request("openrouter", "/v1/messages", b'{"a":[1,2],"b":1}', 0)) != request_key(a)
+    assert json.loads(a) == {"provider": "anthropic", "endpoint": "/v1/messages", "body": {"a": [1, 2], "b": 1},
+                             "replicate": 0}
+
+
+def test_record_then_replay_without_network(tmp_path):
+    body = anthropic_message([anthropic_text(decision_text())])
+    with FakeProvider([Reply(body=body)]) as fp:
+        recorded = supervisor("sonnet5-high", fp.url, tmp_path, CacheMode.RECORD).propose(request())
+    assert len(fp.seen) == 1
+    bodies = list(tmp_path.glob("*/*.body"))
+    assert len(bodies) == 1 and json.loads(bodies[0].read_bytes()) == body  # the raw response bytes
+    meta = json.loads(bodies[0].with_suffix(".json").read_text())
+    assert meta["key"] == bodies[0].stem and meta["request"]["endpoint"] == "/v1/messages"
+    # the server is gone: replay serves the stored bytes
+    replayed = supervisor("sonnet5-high", fp.url, tmp_path, CacheMode.REPLAY).propose(request())
+    assert replayed.text == recorded.text
+    assert replayed.transcript.turns[0].cached and not recorded.transcript.turns[0].cached
+    assert replayed.transcript.turns[0].request_key == recorded.transcript.turns[0].request_key
+    # record mode with a hit does not go to the network either
+    with FakeProvider() as fp2:
+        again = supervisor("sonnet5-high", fp2.url, tmp_path, CacheMode.RECORD).propose(request())
+    assert again.text == recorded.text and fp2.seen == []
+
+
+def test_replay_miss_is_an_error_naming_key_and_episode(tmp_path):
+    with FakeProvider([Reply(body=openai_completion(decision_text()))]) as fp:
+        with pytest.raises(CacheMiss) as err:
+            supervisor("glm-5.2", fp.url, tmp_path, CacheMode.REPLAY).propose(request())
+    assert fp.seen == []  # no network touched
+    assert "T1_seed1" in str(err.value) and "request key" in str(err.value)
+    key = str(err.value).split("request key ")[1].split()[0]
+    assert len(key) == 64
+
+
+def test_errors_are_not_cached(tmp_path):
+    with FakeProvider([Reply(status=400, body={"type": "error", "error": {"type": "invalid_request_error",
+                                                                         "message": "no"}})]) as fp:
+        reply = supervisor("sonnet5-high", fp.url, tmp_path, CacheMode.RECORD).propose(request())
+    assert reply.fault is not None and list(tmp_path.glob("*/*")) == []
+
+
+def test_off_mode_stores_nothing(tmp_path):
+    with FakeProvider([Reply(body=openai_completion(decision_text()))]) as fp:
+        supervisor("glm-5.2", fp.url, tmp_path, CacheMode.OFF).propose(request())
+    assert list(tmp_path.glob("**/*")) == []
+
+
+def test_parallel_writers_leave_one_whole_entry(tmp_path):
+    store = ResponseStore(tmp_path)
+    canonical = canonical_request("local", "/v1/chat/completions", b'{"x": 1}', 0)
+    key = request_key(canonical)
+    payloads = [json.dumps({"n": i, "pad": "x" * 200_000}).encode() for i in range(8)]
+
+    def write(i):
+        for _ in range(5):
+            store.put(key, canonical, Entry(key, 200, "application/json", payloads[i], 0.1))
+
+    threads = [threading.Thread(target=write, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    got = store.get(key)
+    assert got.body in payloads  # one writer's whole body, never a mix
+    leftovers = [p for p in tmp_path.glob("**/.*")]
+    assert leftovers == []  # no temporary files left behind
