@@ -46,38 +46,35 @@ def _cmd_models(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve(banner: str) -> int:
+    """Say where, then wait until interrupted (the server runs in its context)."""
+    import time
+
+    print(f"{banner}; Ctrl-C stops it", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        return 0
+
+
 def _cmd_local_server(args: argparse.Namespace) -> int:
     """Serve the local model until interrupted (the `local` configuration talks to it)."""
     from asm.llm.local import LocalModelMissing, local_server
 
     try:
         with local_server(args.port) as url:
-            print(f"local model serving on {url}; Ctrl-C stops it", flush=True)
-            try:
-                import time
-
-                while True:
-                    time.sleep(3600)
-            except KeyboardInterrupt:
-                return 0
+            return _serve(f"local model serving on {url}")
     except LocalModelMissing as exc:
         raise plant_cli.BadInput(str(exc)) from None
-    return 0
 
 
 def _cmd_stub_provider(args: argparse.Namespace) -> int:
     """Serve the rule-following stand-in provider until interrupted."""
-    import time
-
     from asm.llm.stub import stub_provider
 
     with stub_provider(args.port) as url:
-        print(f"stand-in provider (OpenAI wire format) on {url}; point TEP_ASM_OPENROUTER_BASE_URL at it", flush=True)
-        try:
-            while True:
-                time.sleep(3600)
-        except KeyboardInterrupt:
-            return 0
+        return _serve(f"stand-in provider (OpenAI wire format) on {url}; point TEP_ASM_OPENROUTER_BASE_URL at it")
 
 
 def _cmd_llm_bench(args: argparse.Namespace) -> int:

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -28,7 +26,7 @@ from pathlib import Path
 
 import httpx2 as httpx
 
-from scenarios.campaign import CampaignError
+from scenarios.campaign import CampaignError, atomic_write
 
 
 class CacheMode(str, Enum):
@@ -67,19 +65,6 @@ class Entry:
     latency_s: float  # provider latency when it was recorded
 
 
-def _atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 @dataclass(frozen=True)
 class ResponseStore:
     """The directory: <root>/<key[:2]>/<key>.body (raw bytes) and <key>.json (metadata,
@@ -105,8 +90,8 @@ class ResponseStore:
         meta = {"key": key, "status": entry.status, "content_type": entry.content_type,
                 "latency_s": round(entry.latency_s, 4), "recorded_utc": datetime.now(timezone.utc).isoformat(
                     timespec="seconds"), "request": json.loads(canonical)}
-        _atomic(meta_path, json.dumps(meta, sort_keys=True, indent=1).encode())
-        _atomic(body_path, entry.body)
+        atomic_write(meta_path, json.dumps(meta, sort_keys=True, indent=1).encode())
+        atomic_write(body_path, entry.body)
 
 
 @dataclass
