@@ -34,6 +34,7 @@ from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.regulatory.actions import Action, ShutdownAction, apply, later_steps
 from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN, ScanRecord, SetpointChange
+from tep_casadi.plant import Trip
 from tep_casadi.simulator import PlantState
 
 
@@ -86,6 +87,9 @@ class SupervisedConfig(Protocol):
     @property
     def shadow_start(self) -> str: ...
 
+    @property
+    def operating_target(self) -> bool: ...  # the summary reports operating-target deviations (Table 2)
+
 
 @dataclass(frozen=True)
 class ScriptedSupervisor:
@@ -132,6 +136,44 @@ class _Taken:
         i = int(np.argmin(np.abs(self.path_time_h - now_h)))
         pick = lambda v: {n: float(v[tags.XMEAS.index(n)]) for n in CONSTRAINED}  # noqa: E731
         return RecentAction(self.time_h, self.action, pick(self.path_y[i]), pick(y_now))
+
+
+@dataclass(frozen=True)
+class ShadowContext:
+    """What the validator's shadow started from at one invocation, logged so that a
+    proposal can be re-checked offline under other validator settings (the
+    validator-sensitivity study): the start state, the controller, the set-points, the held
+    disturbances, the validator's state, the active protections, the time."""
+
+    start: PlantState
+    controller: np.ndarray
+    setpoints: np.ndarray
+    w_held: np.ndarray | None
+    validator: ValidatorState
+    active: dict[str, bool]
+    time_h: float
+
+    def as_dict(self) -> dict:
+        st = self.start
+        return {"time_h": self.time_h, "step": st.step, "x": st.x.tolist(), "vcv": st.vcv.tolist(),
+                "an_held": st.an_held.tolist(), "an_sample": st.an_sample.tolist(), "y": st.y.tolist(),
+                "true": st.true.tolist(), "controller": self.controller.tolist(), "setpoints": self.setpoints.tolist(),
+                "w_held": None if self.w_held is None else np.asarray(self.w_held).tolist(),
+                "validator": {"last_move_h": dict(self.validator.last_move_h), "accepted": self.validator.accepted},
+                "active": {k: bool(v) for k, v in self.active.items()}}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ShadowContext":
+        arr = lambda k: np.array(d[k], float)  # noqa: E731
+        start = PlantState(step=int(d["step"]), x=arr("x"), vcv=arr("vcv"), an_held=arr("an_held"),
+                           an_sample=arr("an_sample"), trip=Trip.NONE, trip_step=None, y=arr("y"), true=arr("true"))
+        v = d["validator"]
+        return cls(start, arr("controller"), arr("setpoints"), None if d["w_held"] is None else arr("w_held"),
+                   ValidatorState(dict(v["last_move_h"]), int(v["accepted"])), dict(d["active"]), float(d["time_h"]))
+
+    def predictor(self, horizon_h: float) -> Callable[[Action | None], Outcome]:
+        """The shadow from this start over ``horizon_h``."""
+        return lambda action: predict(self.start, self.controller, self.setpoints, action, horizon_h, self.w_held)
 
 
 def _scan_ends(rec: ScanRecord) -> tuple[np.ndarray, np.ndarray]:
@@ -262,10 +304,12 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: SupervisedConf
                        "feed_saturation": diag.feed_saturation_active}, protections=active,
             residuals={f.name: (f.z, f.unit) for f in flags},
             recent_actions=tuple(r for r in (t.recent(now, y) for t in taken) if r is not None),
-            held_projection=held, nominal=_nominal(snaps[0], start, t_win)))
+            held_projection=held, nominal=_nominal(snaps[0], start, t_win), operating_target=config.operating_target))
         reasons: tuple[Reason, ...] = ()
         entry = {"time_h": round(now, 6), "trigger": trigger.value, "summary": summ.document,
-                 "summary_tokens": summ.tokens, "summary_dropped_tiers": list(summ.dropped_tiers), "attempts": []}
+                 "summary_tokens": summ.tokens, "summary_dropped_tiers": list(summ.dropped_tiers),
+                 "shadow": ShadowContext(truth, controller, sim.setpoints.copy(), w_now, v_state, active, now).as_dict(),
+                 "attempts": []}
         reply: Reply | None = None
         for attempt in range(2):  # the proposal and one revision
             reply = supervisor.propose(Request(summ, now, shadow, reasons, reply))

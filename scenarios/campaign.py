@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass
 from typing import Callable, Iterable
 
 from pydantic import BaseModel, ConfigDict, ValidationError
+from threadpoolctl import threadpool_limits
 
 from scenarios.episode import Config, EpisodeResult, run_episode
 from scenarios.model import Scenario, ScenarioClass, Suite, load_suite
@@ -154,7 +155,15 @@ def _label(config: Config | str) -> str:
 def _episode_job(scenario_json: str, seed: int, config: str, horizon_h: float, trajectory: str | None,
                  model: str | None = None) -> str:
     """Worker entry point (top level, so any executor can pickle it): the episode record
-    and its wall time, as JSON."""
+    and its wall time, as JSON. The parallelism is across episodes, so each runs with one
+    BLAS thread: with two workers on two cores, BLAS's own threads made the EKF's 97 x 97
+    products about three times slower (measured, docs/benchmark.md)."""
+    with threadpool_limits(limits=1):
+        return _episode(scenario_json, seed, config, horizon_h, trajectory, model)
+
+
+def _episode(scenario_json: str, seed: int, config: str, horizon_h: float, trajectory: str | None,
+             model: str | None) -> str:
     t0 = time.perf_counter()
     scenario = Scenario.model_validate_json(scenario_json)
     path = None if trajectory is None else Path(trajectory)

@@ -58,6 +58,11 @@ class Config(str, Enum):
         return self.value
 
     @property
+    def operating_target(self) -> bool:
+        """The scripted supervisor's summary always reports operating-target deviations."""
+        return True
+
+    @property
     def regulatory(self) -> Configuration:
         return REFERENCE if self is Config.REFERENCE else BASELINE
 

@@ -66,6 +66,7 @@ class ModelConfig(BaseModel):
     timeout_s: float = Field(default=600.0, gt=0)
     max_retries: int = Field(default=4, ge=0)  # the SDK's own retries on 408/409/429/5xx and resets
     base_url: str | None = None  # None: the provider's default
+    operating_target: bool = True  # the summary reports operating-target deviations (off: the Table 2 ablation)
 
     @property
     def label(self) -> str:

@@ -1,0 +1,170 @@
+"""Campaign results as typed data, for the reports, the viewer and the studies.
+
+One loader for everything that reads a campaign directory (``scenarios/campaign.py``
+writes it): the manifest, the episode records, each episode's decimated trajectory
+(.npz) and its invocation log (.log.jsonl). Bad input (an empty or foreign directory,
+campaigns of different suites) is a ``CampaignError`` naming what is wrong.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from asm.interface import Proposal, parse_proposal
+from asm.invocation import InvocationPolicy
+from scenarios.campaign import CampaignError, CampaignManifest, episode_key, load_campaign
+from scenarios.episode import EpisodeResult
+
+LATENCY_H = InvocationPolicy().latency_h  # an accepted action takes effect this long after its invocation
+
+
+@dataclass(frozen=True)
+class Attempt:
+    proposal_text: str
+    accepted: bool
+    reasons: tuple[dict, ...]  # {code, field, detail}
+    held: bool  # the supervisor could not decide (a fault) and the layer held
+    transcript: dict | None
+
+    @property
+    def proposal(self) -> Proposal | None:
+        p = parse_proposal(self.proposal_text)
+        return p if isinstance(p, Proposal) else None
+
+
+@dataclass(frozen=True)
+class Invocation:
+    time_h: float
+    trigger: str
+    summary: dict
+    summary_tokens: int
+    attempts: tuple[Attempt, ...]
+    shadow: dict | None  # asm.episode.ShadowContext.as_dict(), where logged
+
+    @property
+    def accepted(self) -> Proposal | None:
+        """The proposal that was accepted at this invocation, if any."""
+        for a in self.attempts:
+            if a.accepted:
+                return a.proposal
+        return None
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """The decimated trajectory (0.1 h) of every tag."""
+
+    time_h: np.ndarray
+    xmeas: np.ndarray
+    xmv: np.ndarray
+    true: np.ndarray
+    xmeas_names: tuple[str, ...]
+    xmv_names: tuple[str, ...]
+    true_names: tuple[str, ...]
+
+    def measured(self, name: str) -> np.ndarray:
+        return self.xmeas[:, self.xmeas_names.index(name)]
+
+    def true_output(self, name: str) -> np.ndarray:
+        return self.true[:, self.true_names.index(name)]
+
+    def valve(self, name: str) -> np.ndarray:
+        return self.xmv[:, self.xmv_names.index(name)]
+
+
+@dataclass(frozen=True)
+class EpisodeRun:
+    result: EpisodeResult
+    trajectory: Trajectory | None
+    invocations: tuple[Invocation, ...]
+
+    @property
+    def key(self) -> str:
+        return episode_key(self.result.scenario, self.result.seed)
+
+    def accepted_actions(self) -> list[tuple[float, Proposal]]:
+        """(time the action takes effect, proposal) for every accepted action other than none."""
+        out = []
+        for inv in self.invocations:
+            p = inv.accepted
+            if p is not None and p.action.kind != "none":
+                out.append((inv.time_h + LATENCY_H, p))
+        return out
+
+
+@dataclass(frozen=True)
+class Campaign:
+    path: Path
+    manifest: CampaignManifest
+    episodes: tuple[EpisodeRun, ...]
+
+    @property
+    def config(self) -> str:
+        return self.manifest.config
+
+    def episode(self, scenario: str, seed: int) -> EpisodeRun | None:
+        for e in self.episodes:
+            if e.result.scenario == scenario and e.result.seed == seed:
+                return e
+        return None
+
+
+def _trajectory(path: Path) -> Trajectory | None:
+    if not path.exists():
+        return None
+    with np.load(path) as z:
+        return Trajectory(z["time_h"], z["xmeas"], z["xmv"], z["true"], tuple(str(n) for n in z["xmeas_names"]),
+                          tuple(str(n) for n in z["xmv_names"]), tuple(str(n) for n in z["true_names"]))
+
+
+def _invocations(path: Path) -> tuple[Invocation, ...]:
+    if not path.exists():
+        return ()
+    out = []
+    for i, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            e = json.loads(line)
+            attempts = tuple(Attempt(a["proposal"], bool(a["accepted"]), tuple(a["reasons"]), bool(a.get("held", False)),
+                                     a.get("transcript")) for a in e["attempts"])
+            out.append(Invocation(float(e["time_h"]), e["trigger"], e["summary"], int(e.get("summary_tokens", 0)),
+                                  attempts, e.get("shadow")))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise CampaignError(f"{path} line {i} is not an invocation record: {exc}") from None
+    return tuple(out)
+
+
+def load(path: Path) -> Campaign:
+    """A finished campaign directory; refuses an empty or foreign one."""
+    path = Path(path)
+    if not path.is_dir():
+        raise CampaignError(f"{path} is not a directory")
+    if not any(path.iterdir()):
+        raise CampaignError(f"{path} is empty: not a campaign directory")
+    manifest, results = load_campaign(path)
+    if not results:
+        raise CampaignError(f"{path} holds a campaign with no episodes")
+    runs = []
+    for r in results:
+        key = episode_key(r.scenario, r.seed)
+        traj = path / "trajectories"
+        runs.append(EpisodeRun(r, _trajectory(traj / f"{key}.npz"), _invocations(traj / f"{key}.log.jsonl")))
+    return Campaign(path, manifest, tuple(runs))
+
+
+def load_all(paths: list[Path]) -> list[Campaign]:
+    """Several campaigns of one suite (paired by scenario and seed)."""
+    if not paths:
+        raise CampaignError("no campaign directory given")
+    campaigns = [load(p) for p in paths]
+    suites = {(c.manifest.suite, c.manifest.suite_sha256) for c in campaigns}
+    if len(suites) > 1:
+        listed = "; ".join(f"{c.path}: {c.manifest.suite} {c.manifest.suite_sha256[:12]}" for c in campaigns)
+        raise CampaignError(f"the campaigns are of different suites ({listed}); a report pairs one suite's episodes")
+    configs = [c.config for c in campaigns]
+    if len(set(configs)) != len(configs):
+        raise CampaignError(f"two campaigns of the same configuration: {', '.join(configs)}")
+    return campaigns
