@@ -91,3 +91,15 @@ def test_parallel_writers_leave_one_whole_entry(tmp_path):
     assert got.body in payloads  # one writer's whole body, never a mix
     leftovers = [p for p in tmp_path.glob("**/.*")]
     assert leftovers == []  # no temporary files left behind
+
+
+def test_key_is_relative_to_the_api_root(tmp_path, monkeypatch):
+    """Recorded through a proxy at another host and path, replayed against the provider's
+    own URL: the same key (the endpoint below the API root)."""
+    with FakeProvider([Reply(body=openai_completion(decision_text()))]) as fp:
+        recorded = supervisor("glm-5.2", fp.url + "/proxy/v1", tmp_path, CacheMode.RECORD).propose(request())
+    assert fp.seen[0].path == "/proxy/v1/chat/completions"
+    replayed = supervisor("glm-5.2", "https://openrouter.ai/api/v1", tmp_path, CacheMode.REPLAY).propose(request())
+    assert replayed.transcript.turns[0].request_key == recorded.transcript.turns[0].request_key
+    meta = json.loads(next(tmp_path.glob("*/*.json")).read_text())
+    assert meta["request"]["endpoint"] == "/chat/completions"

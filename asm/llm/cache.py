@@ -1,7 +1,8 @@
 """The response cache: every provider response stored by its canonical request.
 
 Content-addressed: the key is the sha256 of the sorted-key JSON of the provider name,
-the endpoint path, the request body and a replicate index (which is never sent), so the
+the endpoint (its path below the API root, so a proxy or a moved server keys the same),
+the request body and a replicate index (which is never sent), so the
 same request in a re-run finds the same response and a campaign replays offline byte for
 byte. Headers, and with them every key, never enter the key or the store. The raw
 response bytes are kept, no expiry; each entry is written atomically (temporary file then
@@ -115,6 +116,7 @@ class CachingTransport(httpx.BaseTransport):
     provider: str
     replicate: int = 0
     episode: str = ""
+    base_path: str = ""  # the API root's path ("/api/v1" on OpenRouter): the key's endpoint is relative to it
     inner: httpx.BaseTransport = field(default_factory=lambda: httpx.HTTPTransport())
     last: Exchange | None = None
     miss: CacheMiss | None = None
@@ -122,7 +124,9 @@ class CachingTransport(httpx.BaseTransport):
 
     def handle_request(self, request: httpx.Request) -> httpx.Response:
         body = request.read()
-        canonical = canonical_request(self.provider, request.url.path, body, self.replicate)
+        path = request.url.path
+        endpoint = path[len(self.base_path):] if self.base_path and path.startswith(self.base_path) else path
+        canonical = canonical_request(self.provider, endpoint, body, self.replicate)
         key = request_key(canonical)
         if self.mode is not CacheMode.OFF and self.store is not None:
             hit = self.store.get(key)
@@ -134,7 +138,7 @@ class CachingTransport(httpx.BaseTransport):
         if self.mode is CacheMode.REPLAY:
             with self._lock:
                 self.miss = CacheMiss(f"replay: no recorded response for request key {key} "
-                                      f"(provider {self.provider}, {request.url.path}) in episode {self.episode or '?'}")
+                                      f"(provider {self.provider}, {endpoint}) in episode {self.episode or '?'}")
             raise self.miss
         t0 = time.perf_counter()
         response = self.inner.handle_request(request)

@@ -17,6 +17,7 @@ import html
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import urlsplit
 
 from pydantic import TypeAdapter, ValidationError
 
@@ -97,7 +98,8 @@ class LLMSupervisor:
 
     def __post_init__(self) -> None:
         store = None if self.cache_dir is None else ResponseStore(Path(self.cache_dir))
-        self.transport = CachingTransport(store, self.mode, self.config.provider.value, self.replicate, self.episode)
+        self.transport = CachingTransport(store, self.mode, self.config.provider.value, self.replicate, self.episode,
+                                          urlsplit(self.config.url).path.rstrip("/"))
         config = self.config
         if self.mode is CacheMode.REPLAY:  # no network, no key, no retries
             config = config.model_copy(update={"max_retries": 0})

@@ -34,7 +34,9 @@ def display(v: object) -> str:
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):
-        return MISSING_MD if math.isnan(v) else f"{v:.3f}"
+        if math.isnan(v):
+            return MISSING_MD
+        return f"{v:.2g}" if 0 < abs(v) < 1e-3 else f"{v:.3f}"  # a small p-value keeps its magnitude
     if isinstance(v, tuple):
         return JOIN.join(str(x) for x in v)
     return str(v)
