@@ -119,7 +119,7 @@ def test_viewer_in_headless_chromium(campaigns, tmp_path):
     driver = _browser(tmp_path)
     try:
         driver.get(index.as_uri())
-        assert driver.title == "tep-asm episode viewer: viewer-tiny"
+        assert driver.title == f"tep-asm episode viewer: {campaigns[0].manifest.suite}"
         severe = [entry for entry in driver.get_log("browser") if entry["level"] == "SEVERE"]
         assert not severe, severe
         widths = driver.execute_script(
