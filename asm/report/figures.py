@@ -52,8 +52,9 @@ EPISODE_PANELS = (
     Panel("a_feed", "Reactant (A) feed"),
     Panel("product_g", "Product grade (G)"),
 )
-OVERLAY_PANELS = (EPISODE_PANELS[0], EPISODE_PANELS[3], EPISODE_PANELS[4])
-COMPARISON_PANELS = (EPISODE_PANELS[0], EPISODE_PANELS[1])
+_PANEL = {p.tag: p for p in EPISODE_PANELS}
+OVERLAY_PANELS = tuple(_PANEL[t] for t in (PRESSURE, "reactor_feed_a", "a_feed"))  # the paper's Figure 3
+COMPARISON_PANELS = tuple(_PANEL[t] for t in (PRESSURE, "stripper_level"))  # the paper's Figure 4
 
 
 def action_label(proposal: Proposal) -> str:
