@@ -66,7 +66,7 @@ def calibrate(suite_path: Path = BENCHMARK, workers: int = 2, executor: Executor
     own = executor is None
     ex = executor or ProcessPoolExecutor(max_workers=max(1, workers))
     try:
-        run_episodes(suite, jobs, ex, lambda r: results.__setitem__((r.scenario, r.seed, r.config), r))
+        run_episodes(suite, jobs, ex, lambda r, _wall_s: results.__setitem__((r.scenario, r.seed, r.config), r))
     finally:
         if own:
             ex.shutdown()
