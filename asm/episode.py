@@ -288,12 +288,13 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: SupervisedConf
         w_now = (est.disturbance_vector() if start is ShadowStart.EKF
                  else sim.plant.disturbances.signals(np.array([sim.state.step]))[0, 0])
 
-        held = predict(truth, controller, sim.setpoints, None, settings.horizon_h, w_now)
+        context = ShadowContext(truth, controller, sim.setpoints.copy(), w_now, v_state, active, now)
+        rollout = context.predictor(settings.horizon_h)
+        held = rollout(None)
 
         def shadow(action: Action | None) -> object:
             """The what-if; holding is the same rollout as the summary's projection."""
-            return held if action is None else predict(truth, controller, sim.setpoints, action,
-                                                       settings.horizon_h, w_now)
+            return held if action is None else rollout(action)
 
         recent_parts = ScanRecord.concat(parts[-residual_steps:])
         flags = monitor.evaluate_record(recent_parts).latest()
@@ -308,7 +309,7 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: SupervisedConf
         reasons: tuple[Reason, ...] = ()
         entry = {"time_h": round(now, 6), "trigger": trigger.value, "summary": summ.document,
                  "summary_tokens": summ.tokens, "summary_dropped_tiers": list(summ.dropped_tiers),
-                 "shadow": ShadowContext(truth, controller, sim.setpoints.copy(), w_now, v_state, active, now).as_dict(),
+                 "shadow": context.as_dict(),
                  "attempts": []}
         reply: Reply | None = None
         for attempt in range(2):  # the proposal and one revision

@@ -150,7 +150,7 @@ def resolve_config(name: str) -> Config | str:
 
 
 def _label(config: Config | str) -> str:
-    return config.value if isinstance(config, Config) else config
+    return config.label if isinstance(config, Config) else config
 
 
 def _episode_job(scenario_json: str, seed: int, config: str, horizon_h: float, trajectory: str | None,

@@ -22,7 +22,7 @@ from urllib.parse import urlsplit
 from pydantic import TypeAdapter, ValidationError
 
 from asm.episode import Reply, Request
-from asm.interface import MAX_PROPOSAL_CHARS, Reason
+from asm.interface import Reason
 from asm.llm.adapters import Adapter, ProviderFault, ToolCall, Turn, Usage, adapter_for
 from asm.llm.cache import CacheMode, CachingTransport, ResponseStore
 from asm.llm.configs import ModelConfig, Price, prices
@@ -155,8 +155,6 @@ class LLMSupervisor:
             conv.messages.append(self.adapter.user(REPROMPT))
         else:
             fault = Reason("turn_limit", "response", f"no decision within {max_turns} turns")
-        if decision is not None and len(decision) > MAX_PROPOSAL_CHARS:
-            decision = decision[:MAX_PROPOSAL_CHARS + 1]  # the interface refuses it unread, with its reason
         transcript = Transcript(self.config.name, self.config.model, self.prompt.part_a_sha256 + ":"
                                 + self.prompt.part_b_sha256, tuple(turns), decision,
                                 None if fault is None else fault.code, tuple(notes))
@@ -164,10 +162,7 @@ class LLMSupervisor:
 
     def _tools(self, turn: Turn, conv: _Conversation, request: Request, notes: list[str]) -> tuple[ToolUse, ...]:
         """Run the what-if for each call, within the invocation's budget; errors go back as tool results."""
-        uses = []
-        for call in turn.tool_calls:
-            uses.append(self._tool(call, conv, request, notes))
-        return tuple(uses)
+        return tuple(self._tool(call, conv, request, notes) for call in turn.tool_calls)
 
     def _tool(self, call: ToolCall, conv: _Conversation, request: Request, notes: list[str]) -> ToolUse:
         if call.name != "what_if":

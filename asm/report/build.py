@@ -15,7 +15,7 @@ from pathlib import Path
 
 from asm.report.figures import comparison_figure
 from asm.report.load import Campaign, EpisodeRun, load_all
-from asm.report.tables import build_tables, tables_html, write_tables
+from asm.report.tables import build_tables, tables_html, write_built
 from asm.report.viewer import write_viewer
 from scenarios.campaign import CampaignError, atomic_write
 
@@ -76,9 +76,9 @@ def build_report(dirs: list[Path], out: Path, replicates: int = 2000) -> Report:
     out = Path(out)
     stage = _stage(out)
     try:
-        tables = write_tables(campaigns, stage / "tables", replicates)
-        html = tables_html(build_tables(campaigns, replicates))
-        index = write_viewer(campaigns, stage, html)
+        built = build_tables(campaigns, replicates)  # once: the contrasts re-read every campaign
+        tables = write_built(built, stage / "tables")
+        index = write_viewer(campaigns, stage, tables_html(built))
         comparison: list[Path] = []
         pair = _comparison_pair(campaigns)
         if pair is not None:

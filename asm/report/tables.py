@@ -229,9 +229,13 @@ def tables_html(tables: Tables) -> str:
 def write_tables(campaigns: list[Campaign], out_dir: Path, replicates: int = 2000) -> dict[str, Path]:
     """<name>.md and <name>.csv for each table, each written atomically; returns the paths
     keyed by file name."""
+    return write_built(build_tables(campaigns, replicates), out_dir)
+
+
+def write_built(tables: Tables, out_dir: Path) -> dict[str, Path]:
+    """``write_tables`` for tables already built (the report also renders them as HTML)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    tables = build_tables(campaigns, replicates)
     written = {}
     for name, title in TITLES.items():
         rows = list(getattr(tables, name))
