@@ -39,6 +39,9 @@ from tep_casadi.regulatory.setpoints import SetpointChange
 from tep_casadi.simulator import PlantState
 
 
+MAX_STRETCH_SCANS = 100  # one compiled call at most (1 h): an alarm's invocation discards the rest
+
+
 class ShadowSource(Protocol):
     """Where a shadow starts at the current scan."""
 
@@ -166,6 +169,31 @@ def _nominal(snap: _Snapshot, times_h: np.ndarray) -> np.ndarray | None:
     return y[np.searchsorted(t, times_h - 1e-9)]
 
 
+def _stretch(left: int, step: int, changes: Sequence[SetpointChange], pending: tuple[float, Action] | None,
+             policy: InvocationPolicy, inv: InvocationState) -> int:
+    """Scans to run in one call from kernel step ``step``: never past the scan at which
+    a set-point change or the pending action falls due (they change the loop's inputs),
+    and up to the next periodic invocation (an invocation inside a stretch only wastes
+    the scans after it, which are discarded)."""
+
+    def scans_until(t_h: float) -> int:
+        """The first scan k whose start the loop would apply an event due at ``t_h`` to:
+        the same test as the loop's, on the same times."""
+        k = max(0, int(np.ceil((t_h - step * STEP_H) / SCAN_H)) - 1)
+        while t_h > (step + STEPS_PER_SCAN * k) * STEP_H + 1e-9:
+            k += 1
+        return k
+
+    limits = [left, MAX_STRETCH_SCANS]
+    if changes:
+        limits.append(scans_until(changes[0].time_h))
+    if pending is not None:
+        limits.append(scans_until(pending[0]))
+    if inv.used < policy.budget:
+        limits.append(scans_until((inv.last_h or 0.0) + policy.periodic_h))
+    return max(1, min(limits))
+
+
 def _active(controller: np.ndarray) -> dict[str, bool]:
     return {"trims": controller[tags.CONTROLLER_STATES.index("trims_on")] > 0.5,
             "overrides": controller[tags.CONTROLLER_STATES.index("overrides_on")] > 0.5}
@@ -173,11 +201,12 @@ def _active(controller: np.ndarray) -> dict[str, bool]:
 
 def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], supervisor: Supervisor,
              settings: ValidatorSettings, policy: InvocationPolicy, source: ShadowSource, n_scans: int,
-             operating_target: bool = True) -> LoopRun:
+             operating_target: bool = True, max_stretch_scans: int = MAX_STRETCH_SCANS) -> LoopRun:
     """Run ``n_scans`` scans of ``sim`` (a closed loop on the 36-s grid) with the layer on
     top: scheduled set-point ``changes``, ``supervisor`` judged by the validator under
     ``settings``, invoked by ``policy``, shadows started by ``source``. Stops at a trip or
-    an ordered shutdown."""
+    an ordered shutdown. ``max_stretch_scans``: scans per compiled call at most (1: scan
+    by scan, the unfused loop; the run is the same either way)."""
     changes = sorted(changes, key=lambda s: s.time_h)
     window = int(round(TREND_WINDOW_H / SCAN_H))
     parts: list[ScanRecord] = []
@@ -194,7 +223,8 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
     transcripts: list[Transcript] = []
     accepted = rejected = faults = 0
     shutdown = False
-    for _ in range(n_scans):
+    done = 0
+    while done < n_scans:
         now = sim.time_h
         while changes and changes[0].time_h <= now + 1e-9:
             c = changes.pop(0)
@@ -207,20 +237,40 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
             if shutdown:
                 break
             changes = sorted(changes + staged, key=lambda c: c.time_h)
-        snaps.append(_Snapshot(now, source.snapshot(), sim.controller.copy(), sim.setpoints.copy()))
-        rec = sim.advance(1)
-        parts.append(rec)
+        # Fused: the closed loop runs to the next event it knows of (a set-point change, the
+        # action falling due, a periodic invocation, the end) in one call; the layer then
+        # reads the scans one by one, and where an alarm invokes it the loop resumes from
+        # that scan's recorded end, so the trajectory is the one scan-by-scan stepping gives.
+        stretch = _stretch(min(n_scans - done, max_stretch_scans), sim.step, changes, pending, policy, inv)
+        setpoints = sim.setpoints.copy()
+        controller = sim.controller.copy()
+        fused = sim.advance(stretch, keep_ends=True)
+        invoked = False
+        for i in range(len(fused.scan_steps)):
+            snaps.append(_Snapshot(now, source.snapshot(), controller, setpoints))
+            rec = fused.scan(i)
+            parts.append(rec)
+            done += 1
+            end = rec.ends[0]
+            if end.plant.trip_step is not None:
+                break
+            source.observe(rec)
+            controller = end.controller
+            now = end.plant.time_h
+            y = rec.y[-1]
+            times.append(now)
+            ys.append(y)
+            times, ys, snaps = times[-window:], ys[-window:], snaps[-window:]
+            a_state, events = alarm_mod.step(a_state, now, y)
+            trigger, inv = decide(policy, inv, now, bool(events.onsets))
+            if trigger is not None and pending is None:
+                if i < len(fused.scan_steps) - 1:
+                    sim.resume(end)
+                invoked = True
+                break
         if sim.tripped:
             break
-        source.observe(rec)
-        now = sim.time_h
-        y = rec.y[-1]
-        times.append(now)
-        ys.append(y)
-        times, ys, snaps = times[-window:], ys[-window:], snaps[-window:]
-        a_state, events = alarm_mod.step(a_state, now, y)
-        trigger, inv = decide(policy, inv, now, bool(events.onsets))
-        if trigger is None or pending is not None:
+        if not invoked:
             continue
         diag = rec.diagnostics_at(len(rec.scan_steps) - 1)
         sp = dict(zip(tags.SETPOINTS.names, sim.setpoints.tolist()))

@@ -11,6 +11,7 @@ to each hard limit, and the product grade at the end.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -18,7 +19,8 @@ from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.regulatory.actions import Action, apply, later_steps
-from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator, ScanRecord
+from tep_casadi.regulatory.closed_loop import (SCAN_H, SCAN_LOOP_SIZES, STEPS_PER_SCAN, ClosedLoopSimulator,
+                                               ScanRecord, activated)
 from tep_casadi.regulatory.setpoints import SetpointChange
 from tep_casadi.regulatory.controller import Configuration
 from tep_casadi.plant import Trip
@@ -90,19 +92,127 @@ def roll_out(loop: ClosedLoopSimulator, action: Action | None, horizon_h: float)
     return outcome(loop, rec, start)
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """One action's effect on a shadow's inputs: the controller it starts with and the
+    set-points in force at each scan (a procedure's later stages included)."""
+
+    controller: np.ndarray
+    setpoints: np.ndarray  # (n_scans, 9)
+    shutdown: bool
+
+
+class _Inputs:
+    """What ``apply`` acts on, without a simulator: set-points and controller state."""
+
+    def __init__(self, controller: np.ndarray, setpoints: np.ndarray) -> None:
+        self.controller, self.setpoints = np.array(controller, float), np.array(setpoints, float)
+
+    def activate(self, trims: bool = False, overrides: bool = False) -> None:
+        self.controller = activated(self.controller, trims, overrides)
+
+    def set_setpoint(self, name: str, value: float) -> None:
+        SetpointChange(name, value, 0.0)
+        self.setpoints[tags.SETPOINTS.index(name)] = value
+
+
+def _plan(action: Action | None, controller: np.ndarray, setpoints: np.ndarray, step: int, n_scans: int) -> _Plan:
+    """The inputs ``roll_out`` gives the loop, scan by scan (its order of application)."""
+    inputs = _Inputs(controller, setpoints)
+    later: list[SetpointChange] = []
+    if action is not None:
+        current = dict(zip(tags.SETPOINTS.names, inputs.setpoints.tolist()))
+        later = sorted(later_steps(action, current, step * STEP_H), key=lambda c: c.time_h)
+        if apply(action, inputs):
+            return _Plan(inputs.controller, np.empty((0, 9)), True)
+    rows = np.empty((n_scans, len(tags.SETPOINTS)))
+    first = step // STEPS_PER_SCAN
+    for j in range(n_scans):
+        while later and later[0].time_h <= (first + j) * SCAN_H + 1e-9:
+            change = later.pop(0)
+            inputs.set_setpoint(change.name, change.value)
+        rows[j] = inputs.setpoints
+    return _Plan(inputs.controller, rows, False)
+
+
+def roll_out_batch(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
+                   actions: Sequence[Action | None], horizon_h: float = DEFAULT_HORIZON_H,
+                   w_held: np.ndarray | None = None, stride: int = 1) -> list[Outcome]:
+    """``predict`` for many actions from one start, in one call: one shadow, its inputs
+    built once for the whole horizon, each copy run through the same compiled loops
+    (an hour of scans per call) until it trips. Bit for bit what ``predict`` gives each
+    action alone (tests/test_fused.py). CasADi's ``map`` over the copies was measured
+    slower here (docs/benchmark.md, "Batched rollouts") and cannot drop a copy that trips."""
+    return roll_out_horizons(start, controller, setpoints, actions, (horizon_h,), w_held, stride)[0]
+
+
+def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
+                      actions: Sequence[Action | None], horizons_h: Sequence[float],
+                      w_held: np.ndarray | None = None, stride: int = 1) -> list[list[Outcome]]:
+    """``roll_out_batch`` at several horizons at once (outcomes[h][a]): the shadow is
+    deterministic and does not depend on its horizon, so a shorter horizon's rollout is
+    the first part of the longest one, which alone is run."""
+    scans = [int(round(h / SCAN_H)) for h in horizons_h]
+    n_scans = max(scans)
+    plans = [_plan(a, controller, setpoints, start.step, n_scans) for a in actions]
+    loop = shadow_loop(start, controller, setpoints, n_scans * SCAN_H, w_held, stride)
+    per_scan = STEPS_PER_SCAN // stride
+    chunks, step, done = [], start.step, 0
+    while done < n_scans:  # the shared per-call inputs: sizes, analyzer news, plant inputs
+        n = next(c for c in SCAN_LOOP_SIZES if c <= n_scans - done)
+        gas_new, prod_new = loop._analyzer_news(step + STEPS_PER_SCAN * np.arange(n))
+        chunks.append((n, done, step, gas_new[:, None], prod_new[:, None], loop.plant.model_inputs(step, n * per_scan)))
+        step += n * STEPS_PER_SCAN
+        done += n
+    g = tags.TRUE_OUTPUTS.index("product_g_true")
+    out: list[list[Outcome]] = [[] for _ in scans]
+    for plan in plans:
+        if plan.shutdown:
+            for o in out:
+                o.append(Outcome(True, None, None, margins(start.true[None, :]), float(start.true[g]),
+                                 shutdown_ordered=True))
+            continue
+        carried = (start.x, start.vcv, start.an_held, start.an_sample, 0.0, plan.controller, start.y)
+        trues, codes = [], []
+        for n, first, step, gas_new, prod_new, exo in chunks:
+            res = loop._loop(n)(*carried, plan.setpoints[first:first + n], np.zeros((n, 2)), gas_new, prod_new, *exo)
+            if not np.all(np.isfinite(res[0])):
+                raise RuntimeError(f"shadow became non-finite between t = {step * STEP_H:.4f} h and "
+                                   f"{(step + n * STEPS_PER_SCAN) * STEP_H:.4f} h")
+            trues.append(res[9].copy())
+            codes.append(res[8][:, 0].copy())
+            if np.any(codes[-1] > 0):
+                break  # a tripped shadow is not stepped further
+            carried = (res[0][-1].copy(), res[1][-1].copy(), res[2][-1].copy(), res[3][-1].copy(), 0.0,
+                       res[5][-1].copy(), res[7][-1].copy())
+        true_all, code_all = np.concatenate(trues), np.concatenate(codes)
+        for o, n_h in zip(out, scans):
+            code = code_all[: n_h * per_scan]
+            hit = np.flatnonzero(code > 0)
+            take = code.size if hit.size == 0 else int(hit[0]) + 1
+            true = true_all[:take]
+            trip = Trip(int(code[take - 1]))
+            o.append(Outcome(
+                within_constraints=trip is Trip.NONE,
+                time_to_trip_h=round(stride * take * STEP_H, 6) if trip is not Trip.NONE else None,
+                trip_reason=trip.reason, min_margins=margins(true), pct_g_end=float(true[-1, g])))
+    return out
+
+
 def shadow_loop(start: PlantState, controller: np.ndarray, setpoints: np.ndarray, horizon_h: float,
-                w_held: np.ndarray | None = None) -> ClosedLoopSimulator:
-    """The regulatory layer (its own exact state) around a shadow plant from ``start``."""
-    shadow = PlantSimulator.shadow(start, horizon_h, w_held)
+                w_held: np.ndarray | None = None, stride: int = 1) -> ClosedLoopSimulator:
+    """The regulatory layer (its own exact state) around a shadow plant from ``start``,
+    integrating with an RK4 step of ``stride`` x 1.8 s."""
+    shadow = PlantSimulator.shadow(start, horizon_h, w_held, stride=stride)
     return ClosedLoopSimulator(horizon_h=horizon_h, configuration=Configuration(False, False), setpoints=setpoints,
                                plant=shadow, controller=controller)
 
 
 def predict(estimate: PlantState, controller: np.ndarray, setpoints: np.ndarray, action: Action | None,
-            horizon_h: float = DEFAULT_HORIZON_H, w_held: np.ndarray | None = None) -> Outcome:
+            horizon_h: float = DEFAULT_HORIZON_H, w_held: np.ndarray | None = None, stride: int = 1) -> Outcome:
     """The nominal closed loop from ``estimate`` (disturbances held at ``w_held``; None =
     nominal) under ``action`` for ``horizon_h`` hours."""
-    return roll_out(shadow_loop(estimate, controller, setpoints, horizon_h, w_held), action, horizon_h)
+    return roll_out(shadow_loop(estimate, controller, setpoints, horizon_h, w_held, stride), action, horizon_h)
 
 
 def state_from_estimate(est, step: int, y_now: np.ndarray, xmv_now: np.ndarray) -> PlantState:

@@ -167,16 +167,18 @@ class TrueStart:
 
     def __init__(self, sim: ClosedLoopSimulator) -> None:
         self._sim = sim
+        self._state = sim.state
 
     def observe(self, rec: ScanRecord) -> None:
-        pass
+        # the loop may run many scans in one call: the state is the recorded scan's end
+        self._state = rec.ends[-1].plant if rec.ends else self._sim.state
 
     def snapshot(self) -> Callable[[], PlantState]:
-        state = self._sim.state
+        state = self._state
         return lambda: state
 
     def held_disturbances(self) -> np.ndarray:
-        return self._sim.plant.disturbances.signals(np.array([self._sim.state.step]))[0, 0]
+        return self._sim.plant.disturbances.signals(np.array([self._state.step]))[0, 0]
 
 
 def _source(start: ShadowStart, sim: ClosedLoopSimulator) -> ShadowSource:

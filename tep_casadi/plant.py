@@ -91,10 +91,16 @@ class PlantFunctions:
     initial: ca.Function  # (x, w) -> (y, an_held, an_sample, trip, true)
 
 
-@lru_cache(maxsize=1)
-def build() -> PlantFunctions:
+def build(step_h: float = STEP_H) -> PlantFunctions:
     """Build the plant functions (memoized: they are pure and the same for every
-    option flag; the flags act on the exogenous inputs)."""
+    option flag; the flags act on the exogenous inputs). ``step_h`` is the RK4 step: the
+    reference kernel's 1.8 s for the plant; a shadow may integrate its model coarser
+    (docs/estimation.md, "The shadow's step")."""
+    return _build(float(step_h))
+
+
+@lru_cache(maxsize=None)
+def _build(step_h: float) -> PlantFunctions:
     x = ca.SX.sym("x", NX)
     vcv = ca.SX.sym("vcv", NU)
     w = ca.SX.sym("w", NW)
@@ -107,7 +113,7 @@ def build() -> PlantFunctions:
 
     # --- RK4 over one fixed step (the reference kernel's default integrator) -------------
     w0, wh, w1 = (ca.SX.sym(n, NW) for n in ("w0", "wh", "w1"))
-    h = STEP_H
+    h = float(step_h)
     k1 = rhs(x, vcv, w0)
     k2 = rhs(x + (0.5 * h) * k1, vcv, wh)
     k3 = rhs(x + (0.5 * h) * k2, vcv, wh)

@@ -26,6 +26,7 @@ from tep_casadi.plant import NT, NU, NY, PlantFunctions, Trip, build, chunk
 
 CHUNK_SIZES = (200, 20, 1)  # compiled loop lengths, largest first (20 steps = one 36-s scan)
 _BLOCK_STEPS = 2000  # exogenous inputs are generated an hour at a time
+SHADOW_STRIDES = (1, 2, 4)  # model steps of 1.8, 3.6 and 7.2 s: divide the 36-s scan and the analyzer periods
 
 
 @dataclass(frozen=True)
@@ -114,8 +115,16 @@ class PlantSimulator:
         disturbances: "DisturbanceSource | None" = None,
         noise: "NoiseSource | None" = None,
         initial: PlantState | None = None,
+        stride: int = 1,
     ) -> None:
         self.msflag = schedule.msflag
+        # model steps of ``stride`` kernel steps (stride x 1.8 s): a shadow's choice; the
+        # true plant is always stepped at the kernel's 1.8 s
+        if stride not in SHADOW_STRIDES:
+            raise ValueError(f"a plant step is one of {[m * STEP_H * 3600 for m in SHADOW_STRIDES]} s")
+        if stride != 1 and not (isinstance(disturbances, HeldDisturbance) and isinstance(noise, NoNoise)):
+            raise ValueError("only a shadow (held disturbances, no noise) integrates with a coarser step")
+        self.stride = stride
         self.schedule = schedule
         start = 0 if initial is None else initial.step
         self.horizon_steps = start + int(round(horizon_h / STEP_H))
@@ -138,12 +147,12 @@ class PlantSimulator:
 
     @classmethod
     def shadow(cls, state: PlantState, horizon_h: float, w_held: np.ndarray | None = None,
-               msflag: MSFlag = DEFAULT_MSFLAG) -> "PlantSimulator":
-        """A second instance on the same model and step, started from ``state``: no
-        measurement noise, disturbances held at ``w_held`` (nominal if None), no
-        knowledge of the true plant's disturbance schedule."""
+               msflag: MSFlag = DEFAULT_MSFLAG, stride: int = 1) -> "PlantSimulator":
+        """A second instance on the same model, started from ``state``: no measurement
+        noise, disturbances held at ``w_held`` (nominal if None), no knowledge of the true
+        plant's disturbance schedule; its RK4 step is ``stride`` x 1.8 s."""
         return cls(IdvSchedule((), msflag), horizon_h, disturbances=HeldDisturbance(w_held), noise=NoNoise(),
-                   initial=state)
+                   initial=state, stride=stride)
 
     # -- snapshot / restore -------------------------------------------------------------
     def snapshot(self) -> PlantState:
@@ -168,6 +177,19 @@ class PlantSimulator:
         for valve, channel in sticky.items():
             band[:, tags.XMV.index(valve)] = k.VALVE_STICTION_BAND * idv[:, tags.IDV.index(channel)]
         return band
+
+    def model_inputs(self, step: int, n: int) -> tuple[np.ndarray, ...]:
+        """The compiled loop's per-step inputs for ``n`` model steps from kernel step
+        ``step``: ``_exogenous`` itself at stride 1; at a coarser stride the inputs of each
+        model step's first kernel step (a shadow's are constant: held disturbances, no
+        stiction) and the output flags of its last (analyzer samples fall every 200 and 500
+        kernel steps, so on a model step's end; shadows start on the 36-s grid)."""
+        m = self.stride
+        if m == 1:
+            return self._exogenous(step, n)
+        fine = self._exogenous(step, n * m)
+        band, first, w0, wh, w1 = (a[0::m] for a in fine[:5])
+        return (band, first, w0, wh, w1) + tuple(a[m - 1::m] for a in fine[5:])
 
     def _exogenous(self, step: int, n: int) -> tuple[np.ndarray, ...]:
         """Per-step inputs of the compiled loop for steps step..step+n-1, one row each, in
@@ -200,6 +222,8 @@ class PlantSimulator:
 
         Stops early at an interlock trip; raises NonFiniteStateError on NaN/inf.
         """
+        if self.stride != 1:
+            raise ValueError("the open-loop advance runs at the kernel's step; a coarser step is a closed-loop shadow's")
         xmv = np.broadcast_to(np.asarray(xmv, dtype=np.float64), (n_steps, NU))
         s = self.state
         ys, trues, done = [], [], 0

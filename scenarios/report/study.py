@@ -30,6 +30,7 @@ from scenarios.report.load import Campaign, EpisodeRun
 from scenarios.report.render import to_csv, to_markdown
 from asm.validator import ValidatorMode, ValidatorSettings, validate
 from asm.protocol import ShadowContext
+from estimation.whatif import roll_out_horizons
 from scenarios.campaign import worker_pool
 from scenarios.configs import config
 from scenarios.model import CampaignError
@@ -115,16 +116,18 @@ def _checkable(run: EpisodeRun) -> list[dict]:
     return out
 
 
-def _memo(predict: Callable) -> Callable:
-    """One rollout per action and horizon: every floor re-judges the same predictions."""
-    cache: dict[str | None, object] = {}
-
-    def cached(action):
-        key = None if action is None else action.model_dump_json()
-        if key not in cache:
-            cache[key] = predict(action)
-        return cache[key]
-    return cached
+def _predictions(ctx: ShadowContext, proposals: list[Proposal], horizons_h: list[float]) -> dict[float, Callable]:
+    """Every rollout one invocation needs, in one batched call: holding and each proposal,
+    at the longest horizon (shorter ones are its first part); every floor re-judges the
+    same predictions."""
+    actions: dict[str | None, object] = {None: None}
+    for p in proposals:
+        actions.setdefault(p.action.model_dump_json(), p.action)
+    outcomes = roll_out_horizons(ctx.start, ctx.controller, ctx.setpoints, list(actions.values()), horizons_h,
+                                 ctx.w_held)
+    keys = list(actions)
+    return {h: (lambda table: lambda action: table[None if action is None else action.model_dump_json()])(
+        dict(zip(keys, row))) for h, row in zip(horizons_h, outcomes)}
 
 
 def _episode_job(payload: str) -> str:
@@ -138,14 +141,14 @@ def _episode_job(payload: str) -> str:
         for inv in d["invocations"]:
             ctx = ShadowContext.from_dict(inv["shadow"])
             setpoints = dict(zip(tags.SETPOINTS.names, ctx.setpoints.tolist()))
-            predictors: dict[float, Callable] = {}
-            for a in inv["attempts"]:
-                proposal = parse_proposal(a["proposal"])
-                assert isinstance(proposal, Proposal)  # _checkable sent only parsing proposals
+            proposals = [parse_proposal(a["proposal"]) for a in inv["attempts"]]
+            assert all(isinstance(p, Proposal) for p in proposals)  # _checkable sent only parsing proposals
+            predictors = _predictions(ctx, proposals, sorted({s.horizon_h for s in settings}))
+            for a, proposal in zip(inv["attempts"], proposals):
                 verdicts = []
                 for s in settings:
-                    predict = predictors.setdefault(s.horizon_h, _memo(ctx.predictor(s.horizon_h)))
-                    verdict, _ = validate(proposal, s, ctx.validator, ctx.time_h, setpoints, ctx.active, predict)
+                    verdict, _ = validate(proposal, s, ctx.validator, ctx.time_h, setpoints, ctx.active,
+                                          predictors[s.horizon_h])
                     verdicts.append(verdict.accepted)
                 out.append({"time_h": inv["time_h"], "attempt": a["index"], "recorded": a["accepted"],
                             "verdicts": verdicts})

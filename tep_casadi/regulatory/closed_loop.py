@@ -29,11 +29,12 @@ SCAN_LOOP_SIZES = (100, 10, 1)  # scans per compiled call (100 scans = 1 h)
 N_CARRIED = 7  # plant (x, vcv, an_held, an_sample, tripped), controller state, last y
 
 
-@lru_cache(maxsize=1)
-def closed_loop_scan() -> ca.Function:
+@lru_cache(maxsize=None)
+def closed_loop_scan(substeps: int = STEPS_PER_SCAN) -> ca.Function:
     """(plant carried, c, y, set-points, activation, analyzer flags, per-step inputs)
-    -> (plant carried, c, y) and per-scan records."""
-    plant = chunk(build(), STEPS_PER_SCAN)
+    -> (plant carried, c, y) and per-scan records. The plant makes ``substeps`` RK4
+    steps per scan: 20 of 1.8 s (the kernel's step), or fewer, longer ones in a shadow."""
+    plant = chunk(build(SCAN_H / substeps), substeps)
     ctrl = scan_function()
     names = [plant.name_in(i) for i in range(plant.n_in())]
     sym = {n: ca.MX.sym(n, plant.size1_in(i), plant.size2_in(i)) for i, n in enumerate(names)}
@@ -45,7 +46,7 @@ def closed_loop_scan() -> ca.Function:
     prod_new = ca.MX.sym("product_new")
     xmv, c_next, diag = ctrl(y, c, sp, act, gas_new, prod_new)
     args = [sym[n] for n in names]
-    args[names.index("xmv")] = ca.repmat(xmv, 1, STEPS_PER_SCAN)
+    args[names.index("xmv")] = ca.repmat(xmv, 1, substeps)
     x_n, vcv_n, held_n, sample_n, tripped_n, y_steps, trip, true = plant(*args)
     carried_in = [sym["x"], sym["vcv"], sym["an_held"], sym["an_sample"], sym["tripped"], c, y]
     per_scan_in = [sp, act, gas_new, prod_new] + [sym[n] for n in names[6:]]
@@ -55,18 +56,21 @@ def closed_loop_scan() -> ca.Function:
     outputs = [x_n, vcv_n, held_n, sample_n, tripped_n, c_next, y_steps[:, -1], y_steps, trip, true, xmv, diag]
     out_names = ["x_next", "vcv_next", "an_held_next", "an_sample_next", "tripped_next", "c_next", "y_next",
                  "y_steps", "trip_steps", "true_steps", "xmv", "diagnostics"]
-    return ca.Function("tep_closed_loop_scan", inputs, outputs, in_names, out_names)
+    suffix = "" if substeps == STEPS_PER_SCAN else f"_{substeps}"
+    return ca.Function(f"tep_closed_loop_scan{suffix}", inputs, outputs, in_names, out_names)
 
 
 @lru_cache(maxsize=None)
-def _compiled_scans(n_scans: int) -> ca.Function:
-    scan = closed_loop_scan()
-    loop = scan.mapaccum(f"tep_scan_loop{n_scans}", n_scans, N_CARRIED)
+def _compiled_scans(n_scans: int, substeps: int = STEPS_PER_SCAN) -> ca.Function:
+    """``n_scans`` scans in one compiled call; the carried values are returned after
+    every scan (a column each), so a caller can stop at any scan without re-running."""
+    scan = closed_loop_scan(substeps)
+    suffix = "" if substeps == STEPS_PER_SCAN else f"_{substeps}"
+    loop = scan.mapaccum(f"tep_scan_loop{n_scans}{suffix}", n_scans, N_CARRIED)
     ins = [ca.MX.sym(scan.name_in(i), scan.size1_in(i), scan.size2_in(i) * (1 if i < N_CARRIED else n_scans))
            for i in range(scan.n_in())]
     outs = loop(*ins)
-    final = [o[:, -1] for o in outs[:N_CARRIED]]
-    f = ca.Function(f"tep_scans{n_scans}", ins, final + list(outs[N_CARRIED:]),
+    f = ca.Function(f"tep_scan_states{n_scans}{suffix}", ins, list(outs),
                     [scan.name_in(i) for i in range(scan.n_in())], [scan.name_out(i) for i in range(scan.n_out())])
     return compile_function(f)
 
@@ -108,20 +112,47 @@ class ControllerDiagnostics:
         )
 
 
+def activated(controller: np.ndarray, trims: bool = False, overrides: bool = False) -> np.ndarray:
+    """The controller state with a component switched on (one way: never off)."""
+    c = np.array(controller, dtype=float)
+    if trims:
+        c[tags.CONTROLLER_STATES.index("trims_on")] = 1.0
+    if overrides:
+        c[tags.CONTROLLER_STATES.index("overrides_on")] = 1.0
+    return c
+
+
+@dataclass(frozen=True)
+class ScanEnd:
+    """The closed loop's whole state at the end of one scan: where a caller that ran
+    many scans in one call can resume as if it had stopped there."""
+
+    plant: PlantState
+    controller: np.ndarray
+
+
 @dataclass(frozen=True)
 class ScanRecord:
     """What one call to ``advance`` recorded: per plant step and per scan."""
 
-    steps: np.ndarray
+    steps: np.ndarray  # kernel step index (t = step x 1.8 s) of each recorded plant step
     y: np.ndarray
     true: np.ndarray
     xmv: np.ndarray  # per step (the scan's command, held)
     scan_steps: np.ndarray
     diagnostics: np.ndarray  # per scan (tags.CONTROLLER_DIAGNOSTICS)
+    ends: tuple[ScanEnd, ...] = ()  # per scan, when asked for (``advance(keep_ends=True)``)
 
     def diagnostics_at(self, i: int) -> ControllerDiagnostics:
         """Typed diagnostics of the i-th recorded scan."""
         return ControllerDiagnostics.from_row(float(self.scan_steps[i] * STEP_H), self.diagnostics[i])
+
+    def scan(self, i: int) -> "ScanRecord":
+        """The record of the i-th scan alone (what ``advance(1)`` would have returned)."""
+        a, b = np.searchsorted(self.steps, self.scan_steps[i], "right"), np.searchsorted(
+            self.steps, self.scan_steps[i] + STEPS_PER_SCAN, "right")
+        return ScanRecord(self.steps[a:b], self.y[a:b], self.true[a:b], self.xmv[a:b], self.scan_steps[i:i + 1],
+                          self.diagnostics[i:i + 1], self.ends[i:i + 1])
 
     @classmethod
     def concat(cls, parts: list["ScanRecord"]) -> "ScanRecord":
@@ -130,8 +161,11 @@ class ScanRecord:
             return cls(np.empty(0, int), np.empty((0, len(tags.XMEAS))), np.empty((0, len(tags.TRUE_OUTPUTS))),
                        np.empty((0, len(tags.XMV))), np.empty(0, int),
                        np.empty((0, len(tags.CONTROLLER_DIAGNOSTICS))))
+        if len(parts) == 1:
+            return parts[0]
         return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                     ("steps", "y", "true", "xmv", "scan_steps", "diagnostics")))
+                     ("steps", "y", "true", "xmv", "scan_steps", "diagnostics")),
+                   ends=tuple(e for p in parts for e in p.ends))
 
 
 @dataclass
@@ -186,12 +220,7 @@ class ClosedLoopSimulator:
 
     def activate(self, trims: bool = False, overrides: bool = False) -> None:
         """Switch a component on from the next scan (one way: it cannot be switched off)."""
-        c = self.controller.copy()
-        if trims:
-            c[tags.CONTROLLER_STATES.index("trims_on")] = 1.0
-        if overrides:
-            c[tags.CONTROLLER_STATES.index("overrides_on")] = 1.0
-        self.controller = c
+        self.controller = activated(self.controller, trims, overrides)
 
     def set_setpoint(self, name: str, value: float) -> None:
         SetpointChange(name, value, 0.0)
@@ -201,8 +230,14 @@ class ClosedLoopSimulator:
 
     def _loop(self, n: int) -> BufferedFunction:
         if n not in self._loops:
-            self._loops[n] = BufferedFunction(_compiled_scans(n))
+            self._loops[n] = BufferedFunction(_compiled_scans(n, STEPS_PER_SCAN // self.plant.stride))
         return self._loops[n]
+
+    def resume(self, end: ScanEnd) -> None:
+        """Continue from the end of a recorded scan of this loop (fused runs stop where
+        an event turned out to fall, without re-running)."""
+        self.plant.state = end.plant
+        self.controller = end.controller.copy()
 
     def _analyzer_news(self, scan_steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Did a new analyzer value appear in the 20 steps before each scan?"""
@@ -226,51 +261,65 @@ class ClosedLoopSimulator:
             parts.append(self.advance(stop - scan))
         return ScanRecord.concat(parts)
 
-    def advance(self, n_scans: int) -> ScanRecord:
-        """Run ``n_scans`` scans with the current set-points and configuration; stops at a trip."""
+    def advance(self, n_scans: int, keep_ends: bool = False) -> ScanRecord:
+        """Run ``n_scans`` scans with the current set-points and configuration; stops at a
+        trip. ``keep_ends``: record the loop's state at the end of every scan."""
         s = self.plant.state
         if s.step % STEPS_PER_SCAN:
             raise ValueError("the closed loop starts scans on the 36-s grid")
-        recs = {"y": [], "true": [], "xmv": [], "diag": [], "steps": [], "scan_steps": []}
+        m = self.plant.stride
+        per_scan = STEPS_PER_SCAN // m  # model steps per scan
+        recs: dict[str, list] = {"y": [], "true": [], "xmv": [], "diag": [], "steps": [], "scan_steps": []}
+        ends: list[ScanEnd] = []
         done = 0
         while done < n_scans and s.trip is Trip.NONE:
             n = next(c for c in SCAN_LOOP_SIZES if c <= n_scans - done)
             scan_steps = s.step + STEPS_PER_SCAN * np.arange(n)
             gas_new, prod_new = self._analyzer_news(scan_steps)
-            exo = self.plant._exogenous(s.step, n * STEPS_PER_SCAN)
+            exo = self.plant.model_inputs(s.step, n * per_scan)
             out = self._loop(n)(
                 s.x, s.vcv, s.an_held, s.an_sample, 0.0, self.controller, s.y,
                 np.tile(self.setpoints, (n, 1)), np.zeros((n, 2)), gas_new[:, None], prod_new[:, None], *exo,
             )
-            x_n, vcv_n, held_n, sample_n, _tr, c_n, y_last, y_steps, trip, true, xmv, diag = out
+            x_n, vcv_n, held_n, sample_n, _tr, c_n, _y_last, y_steps, trip, true, xmv, diag = out
             if not np.all(np.isfinite(x_n)):
                 raise RuntimeError(f"closed loop became non-finite between t = {s.time_h:.4f} h and "
                                    f"{(s.step + n * STEPS_PER_SCAN) * STEP_H:.4f} h")
             codes = trip[:, 0]
             hit = np.flatnonzero(codes > 0)
             take = codes.size if hit.size == 0 else int(hit[0]) + 1
-            steps = s.step + 1 + np.arange(take)
-            recs["steps"].append(steps)
+            recs["steps"].append(s.step + m * (1 + np.arange(take)))
             recs["y"].append(y_steps[:take].copy())
             recs["true"].append(true[:take].copy())
-            recs["xmv"].append(np.repeat(xmv, STEPS_PER_SCAN, axis=0)[:take].copy())
-            n_scans_done = -(-take // STEPS_PER_SCAN)
+            recs["xmv"].append(np.repeat(xmv, per_scan, axis=0)[:take].copy())
+            n_scans_done = -(-take // per_scan)
             recs["diag"].append(diag[:n_scans_done].copy())
             recs["scan_steps"].append(scan_steps[:n_scans_done])
             trip_code = Trip(int(codes[take - 1]))
-            self.controller = c_n[0].copy()
+            if keep_ends:  # every scan but the last ends untripped, on its carried values
+                for i in range(n_scans_done - 1):
+                    r = (i + 1) * per_scan - 1
+                    ends.append(ScanEnd(PlantState(
+                        step=s.step + m * (r + 1), x=x_n[i].copy(), vcv=vcv_n[i].copy(), an_held=held_n[i].copy(),
+                        an_sample=sample_n[i].copy(), trip=Trip.NONE, trip_step=None, y=y_steps[r].copy(),
+                        true=true[r].copy()), c_n[i].copy()))
+            # the last scan's values are the call's final ones: after a trip the kernel
+            # freezes x (the trip-step state) and the rest is never used again
+            self.controller = c_n[-1].copy()
             self.plant.state = PlantState(
-                step=s.step + take, x=x_n[0].copy(), vcv=vcv_n[0].copy(), an_held=held_n[0].copy(),
-                an_sample=sample_n[0].copy(), trip=trip_code,
-                trip_step=(s.step + take) if trip_code is not Trip.NONE else None,
+                step=s.step + m * take, x=x_n[-1].copy(), vcv=vcv_n[-1].copy(), an_held=held_n[-1].copy(),
+                an_sample=sample_n[-1].copy(), trip=trip_code,
+                trip_step=(s.step + m * take) if trip_code is not Trip.NONE else None,
                 y=y_steps[take - 1].copy(), true=true[take - 1].copy(),
             )
             s = self.plant.state
+            if keep_ends:
+                ends.append(ScanEnd(s, self.controller.copy()))
             done += n_scans_done
         cat = lambda k, w: np.concatenate(recs[k]) if recs[k] else np.empty((0, w))  # noqa: E731
         return ScanRecord(
             steps=np.concatenate(recs["steps"]) if recs["steps"] else np.empty(0, int),
             y=cat("y", len(tags.XMEAS)), true=cat("true", len(tags.TRUE_OUTPUTS)), xmv=cat("xmv", len(tags.XMV)),
             scan_steps=np.concatenate(recs["scan_steps"]) if recs["scan_steps"] else np.empty(0, int),
-            diagnostics=cat("diag", len(tags.CONTROLLER_DIAGNOSTICS)),
+            diagnostics=cat("diag", len(tags.CONTROLLER_DIAGNOSTICS)), ends=tuple(ends),
         )
