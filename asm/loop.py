@@ -146,9 +146,10 @@ def _scan_ends(rec: ScanRecord) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _action_path(start: PlantState, controller: np.ndarray, setpoints: np.ndarray, action: Action,
-                 latency_h: float, horizon_h: float, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+                 latency_h: float, horizon_h: float, w: np.ndarray | None,
+                 step_s: float) -> tuple[np.ndarray, np.ndarray]:
     """The shadow under ``action`` applied after the decision latency: what the layer expects."""
-    loop = shadow_loop(start, controller, setpoints, horizon_h, w)
+    loop = shadow_loop(start, controller, setpoints, horizon_h, w, step_s)
     first = loop.run(int(round(latency_h / SCAN_H)))
     current = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
     later = later_steps(action, current, loop.time_h)
@@ -158,10 +159,10 @@ def _action_path(start: PlantState, controller: np.ndarray, setpoints: np.ndarra
     return _scan_ends(ScanRecord.concat([first, rest]))
 
 
-def _nominal(snap: _Snapshot, times_h: np.ndarray) -> np.ndarray | None:
+def _nominal(snap: _Snapshot, times_h: np.ndarray, step_s: float) -> np.ndarray | None:
     """The nominal model (no disturbance, no noise) from the window's start, at ``times_h``."""
     span = float(times_h[-1] - snap.time_h)
-    rec = shadow_loop(snap.start(), snap.controller, snap.setpoints, span + SCAN_H, None).run(
+    rec = shadow_loop(snap.start(), snap.controller, snap.setpoints, span + SCAN_H, None, step_s).run(
         int(round(span / SCAN_H)))
     t, y = _scan_ends(rec)
     if t.size < times_h.size:  # the nominal model tripped inside the window
@@ -278,7 +279,8 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
         controller = sim.controller.copy()
         start = source.snapshot()()
         w_now = source.held_disturbances()
-        context = ShadowContext(start, controller, sim.setpoints.copy(), w_now, v_state, active, now)
+        context = ShadowContext(start, controller, sim.setpoints.copy(), w_now, v_state, active, now,
+                                settings.shadow_step_s)
         rollout = context.predictor(settings.horizon_h)
         held = rollout(None)
 
@@ -294,7 +296,7 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
                        "feed_saturation": diag.feed_saturation_active}, protections=active,
             residuals={f.name: (f.z, f.unit) for f in flags},
             recent_actions=tuple(r for r in (t.recent(now, y) for t in taken) if r is not None),
-            held_projection=held, nominal=_nominal(snaps[0], t_win), operating_target=operating_target))
+            held_projection=held, nominal=_nominal(snaps[0], t_win, settings.shadow_step_s), operating_target=operating_target))
         reasons: tuple[Reason, ...] = ()
         entry: InvocationEntry = {
             "time_h": round(now, 6), "trigger": trigger.value, "summary": summ.document,
@@ -332,7 +334,7 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
                     pending = (effective_at(policy, now), proposal.action)
                     if not isinstance(proposal.action, ShutdownAction):
                         path = _action_path(start, controller, sim.setpoints, proposal.action, policy.latency_h,
-                                            settings.horizon_h, w_now)
+                                            settings.horizon_h, w_now, settings.shadow_step_s)
                         taken.append(_Taken(now, proposal.action.model_dump(mode="json"), *path))
                 break
             rejected += 1

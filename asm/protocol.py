@@ -21,7 +21,7 @@ from asm.interface import Reason
 from asm.summary import Summary
 from asm.transcript import Transcript
 from asm.validator import ValidatorState
-from estimation.whatif import Outcome, predict
+from estimation.whatif import KERNEL_STEP_S, Outcome, predict
 from tep_casadi.plant import Trip
 from tep_casadi.regulatory.actions import Action
 from tep_casadi.simulator import PlantState
@@ -78,6 +78,7 @@ class ShadowContext:
     validator: ValidatorState
     active: dict[str, bool]
     time_h: float
+    step_s: float = KERNEL_STEP_S  # the shadow's RK4 step
 
     def as_dict(self) -> dict:
         st = self.start
@@ -86,7 +87,7 @@ class ShadowContext:
                 "true": st.true.tolist(), "controller": self.controller.tolist(), "setpoints": self.setpoints.tolist(),
                 "w_held": None if self.w_held is None else np.asarray(self.w_held).tolist(),
                 "validator": {"last_move_h": dict(self.validator.last_move_h), "accepted": self.validator.accepted},
-                "active": {k: bool(v) for k, v in self.active.items()}}
+                "active": {k: bool(v) for k, v in self.active.items()}, "step_s": self.step_s}
 
     @classmethod
     def from_dict(cls, d: dict) -> "ShadowContext":
@@ -95,8 +96,10 @@ class ShadowContext:
                            an_sample=arr("an_sample"), trip=Trip.NONE, trip_step=None, y=arr("y"), true=arr("true"))
         v = d["validator"]
         return cls(start, arr("controller"), arr("setpoints"), None if d["w_held"] is None else arr("w_held"),
-                   ValidatorState(dict(v["last_move_h"]), int(v["accepted"])), dict(d["active"]), float(d["time_h"]))
+                   ValidatorState(dict(v["last_move_h"]), int(v["accepted"])), dict(d["active"]), float(d["time_h"]),
+                   float(d.get("step_s", KERNEL_STEP_S)))  # logs before the step was a setting: 1.8 s
 
     def predictor(self, horizon_h: float) -> Callable[[Action | None], Outcome]:
         """The shadow from this start over ``horizon_h``."""
-        return lambda action: predict(self.start, self.controller, self.setpoints, action, horizon_h, self.w_held)
+        return lambda action: predict(self.start, self.controller, self.setpoints, action, horizon_h, self.w_held,
+                                      self.step_s)

@@ -16,7 +16,7 @@ from enum import Enum
 from typing import Callable
 
 from asm.interface import ACTION_BUDGET, COOLDOWN_H, MAX_MOVE, Proposal, Reason
-from estimation.whatif import Outcome
+from estimation.whatif import SHADOW_STEP_S, Outcome
 from tep_casadi import tags
 from tep_casadi.regulatory.actions import (ActivateAction, NoAction, ProcedureAction, SetpointAction,
                                            ShutdownAction, setpoint_changes)
@@ -37,6 +37,7 @@ class ValidatorSettings:
     temperature_margin_floor_c: float = 10.0  # to the 175 degC interlock
     cooldown_h: float = COOLDOWN_H
     action_budget: int = ACTION_BUDGET
+    shadow_step_s: float = SHADOW_STEP_S  # the shadow's RK4 step (a model setting; the plant keeps 1.8 s)
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
-"""The estimator's timings for ``tep-asm bench``: one EKF step (one 36-s scan) and one 6-h
-what-if rollout from its estimate, on the base case under the reference controller.
-Compilation excluded; the rollout is the best of three."""
+"""The estimator's timings for ``tep-asm bench``: one EKF step (one 36-s scan), one 6-h
+what-if rollout from its estimate at the kernel's 1.8-s step and at 3.6 s, and 16
+candidate actions rolled out from that estimate in one batched call, on the base case
+under the reference controller. Compilation excluded; rollouts are the best of three."""
 
 from __future__ import annotations
 
@@ -12,7 +13,27 @@ from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator
 from tep_casadi.regulatory.controller import REFERENCE
 
 from estimation.ekf import PlantEKF, filter_record
-from estimation.whatif import predict, state_from_estimate
+from estimation.whatif import predict, roll_out_batch, state_from_estimate
+from tep_casadi.regulatory.actions import parse_action
+
+# 16 admissible candidates a search over the interface would roll out from one state:
+# moves of each set-point both ways, both activations, the procedures, and holding
+CANDIDATES = (None, '{"kind":"activate","component":"trims"}', '{"kind":"activate","component":"overrides"}',
+              *(f'{{"kind":"setpoint","setpoint":"{n}","value":{v}}}' for n, v in (
+                  ("production_rate", 21.9), ("production_rate", 23.9), ("reactor_pressure", 2755),
+                  ("reactor_pressure", 2655), ("reactor_level", 70), ("reactor_level", 80),
+                  ("separator_level", 45), ("stripper_level", 45), ("pct_g", 52), ("reactor_temperature", 121.9))),
+              '{"kind":"procedure","procedure":"staged_cut_25"}', '{"kind":"procedure","procedure":"depressurize_step"}',
+              '{"kind":"procedure","procedure":"min_rate_park"}')
+
+
+def _best_s(fn, repeats: int = 3) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
 
 WARM_UP_STEPS = 2000  # plant steps filtered before timing (the filter's start-up transient)
 
@@ -31,10 +52,14 @@ def run_estimation_benchmark() -> dict[str, float]:
         t_ekf = (time.perf_counter() - t0) / len(est)
     start = state_from_estimate(est[-1], sim.step, sim.measurement, rec.xmv[-1])
     w = est[-1].disturbance_vector()
-    predict(start, sim.controller, sim.setpoints, None, 6.0, w)  # load the compiled code
-    best = float("inf")
-    for _ in range(3):
-        t0 = time.perf_counter()
-        predict(start, sim.controller, sim.setpoints, None, 6.0, w)
-        best = min(best, time.perf_counter() - t0)
-    return {"ekf_step_ms": round(t_ekf * 1e3, 3), "whatif_6h_ms": round(best * 1e3, 2)}
+    predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=1.8)  # load the compiled code
+    predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=3.6)
+    actions = [None if a is None else parse_action(a) for a in CANDIDATES]
+    roll_out_batch(start, sim.controller, sim.setpoints, actions, 6.0, w, 1.8)
+    one = _best_s(lambda: predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=1.8))
+    coarse = _best_s(lambda: predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=3.6))
+    batch = _best_s(lambda: roll_out_batch(start, sim.controller, sim.setpoints, actions, 6.0, w, 1.8), 2)
+    alone = _best_s(lambda: [predict(start, sim.controller, sim.setpoints, a, 6.0, w, step_s=1.8) for a in actions], 1)
+    return {"ekf_step_ms": round(t_ekf * 1e3, 3), "whatif_6h_ms": round(one * 1e3, 2),
+            "whatif_6h_3p6s_step_ms": round(coarse * 1e3, 2), "batch_16x6h_ms": round(batch * 1e3, 1),
+            "batch_16x6h_over_one": round(batch / one, 2), "sixteen_alone_16x6h_ms": round(alone * 1e3, 1)}

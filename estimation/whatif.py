@@ -24,7 +24,7 @@ from tep_casadi.regulatory.closed_loop import (SCAN_H, SCAN_LOOP_SIZES, STEPS_PE
 from tep_casadi.regulatory.setpoints import SetpointChange
 from tep_casadi.regulatory.controller import Configuration
 from tep_casadi.plant import Trip
-from tep_casadi.simulator import PlantSimulator, PlantState
+from tep_casadi.simulator import SHADOW_STRIDES, PlantSimulator, PlantState
 
 # Hard limits as margins (limit - value, or value - limit), in the limit's unit
 HARD_MARGINS = {
@@ -38,6 +38,19 @@ HARD_MARGINS = {
     "stripper_level_low": ("stripper_liquid_volume", k.TRIP_STRIPPER_VOLUME_M3[0], -1),
 }
 DEFAULT_HORIZON_H = 6.0
+KERNEL_STEP_S = STEP_H * 3600.0  # the true plant's RK4 step, always
+# The shadow's RK4 step unless a caller chooses another: a model setting, measured against
+# the kernel's step over a campaign's logged starts (docs/estimation.md, "The shadow's step").
+SHADOW_STEP_S = KERNEL_STEP_S
+
+
+def shadow_stride(step_s: float) -> int:
+    """Kernel steps per shadow step; a shadow step is 1.8, 3.6 or 7.2 s (it divides the
+    36-s scan and the analyzers' sample periods)."""
+    m = int(round(step_s / KERNEL_STEP_S))
+    if m not in SHADOW_STRIDES or abs(m * KERNEL_STEP_S - step_s) > 1e-9:
+        raise ValueError(f"a shadow step of {step_s:g} s: one of {', '.join(f'{n * KERNEL_STEP_S:g}' for n in SHADOW_STRIDES)} s")
+    return m
 
 
 @dataclass(frozen=True)
@@ -137,25 +150,26 @@ def _plan(action: Action | None, controller: np.ndarray, setpoints: np.ndarray, 
 
 def roll_out_batch(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
                    actions: Sequence[Action | None], horizon_h: float = DEFAULT_HORIZON_H,
-                   w_held: np.ndarray | None = None, stride: int = 1) -> list[Outcome]:
+                   w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S) -> list[Outcome]:
     """``predict`` for many actions from one start, in one call: one shadow, its inputs
     built once for the whole horizon, each copy run through the same compiled loops
     (an hour of scans per call) until it trips. Bit for bit what ``predict`` gives each
     action alone (tests/test_fused.py). CasADi's ``map`` over the copies was measured
     slower here (docs/benchmark.md, "Batched rollouts") and cannot drop a copy that trips."""
-    return roll_out_horizons(start, controller, setpoints, actions, (horizon_h,), w_held, stride)[0]
+    return roll_out_horizons(start, controller, setpoints, actions, (horizon_h,), w_held, step_s)[0]
 
 
 def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
                       actions: Sequence[Action | None], horizons_h: Sequence[float],
-                      w_held: np.ndarray | None = None, stride: int = 1) -> list[list[Outcome]]:
+                      w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S) -> list[list[Outcome]]:
     """``roll_out_batch`` at several horizons at once (outcomes[h][a]): the shadow is
     deterministic and does not depend on its horizon, so a shorter horizon's rollout is
     the first part of the longest one, which alone is run."""
+    stride = shadow_stride(step_s)
     scans = [int(round(h / SCAN_H)) for h in horizons_h]
     n_scans = max(scans)
     plans = [_plan(a, controller, setpoints, start.step, n_scans) for a in actions]
-    loop = shadow_loop(start, controller, setpoints, n_scans * SCAN_H, w_held, stride)
+    loop = shadow_loop(start, controller, setpoints, n_scans * SCAN_H, w_held, step_s)
     per_scan = STEPS_PER_SCAN // stride
     chunks, step, done = [], start.step, 0
     while done < n_scans:  # the shared per-call inputs: sizes, analyzer news, plant inputs
@@ -200,19 +214,20 @@ def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.n
 
 
 def shadow_loop(start: PlantState, controller: np.ndarray, setpoints: np.ndarray, horizon_h: float,
-                w_held: np.ndarray | None = None, stride: int = 1) -> ClosedLoopSimulator:
+                w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S) -> ClosedLoopSimulator:
     """The regulatory layer (its own exact state) around a shadow plant from ``start``,
-    integrating with an RK4 step of ``stride`` x 1.8 s."""
-    shadow = PlantSimulator.shadow(start, horizon_h, w_held, stride=stride)
+    integrating with an RK4 step of ``step_s``."""
+    shadow = PlantSimulator.shadow(start, horizon_h, w_held, stride=shadow_stride(step_s))
     return ClosedLoopSimulator(horizon_h=horizon_h, configuration=Configuration(False, False), setpoints=setpoints,
                                plant=shadow, controller=controller)
 
 
 def predict(estimate: PlantState, controller: np.ndarray, setpoints: np.ndarray, action: Action | None,
-            horizon_h: float = DEFAULT_HORIZON_H, w_held: np.ndarray | None = None, stride: int = 1) -> Outcome:
+            horizon_h: float = DEFAULT_HORIZON_H, w_held: np.ndarray | None = None,
+            step_s: float = SHADOW_STEP_S) -> Outcome:
     """The nominal closed loop from ``estimate`` (disturbances held at ``w_held``; None =
     nominal) under ``action`` for ``horizon_h`` hours."""
-    return roll_out(shadow_loop(estimate, controller, setpoints, horizon_h, w_held, stride), action, horizon_h)
+    return roll_out(shadow_loop(estimate, controller, setpoints, horizon_h, w_held, step_s), action, horizon_h)
 
 
 def state_from_estimate(est, step: int, y_now: np.ndarray, xmv_now: np.ndarray) -> PlantState:

@@ -19,6 +19,8 @@ from pydantic import ValidationError
 from asm import cli as asm_cli
 from tep_casadi import cli as plant_cli
 from tep_casadi.regulatory.closed_loop import SCAN_H
+from tep_casadi.simulator import MAX_RUN_H
+from estimation.whatif import SHADOW_STEP_S
 
 from scenarios.campaign import BENCHMARK, run_campaign
 
@@ -87,7 +89,7 @@ def _whatif_scenario(scenario_id: str):
 def run_whatif(args: argparse.Namespace) -> dict:
     """The prediction under the action and under holding, and the true plant's answer."""
     from estimation.ekf import PlantEKF, filter_record
-    from estimation.whatif import predict, roll_out, state_from_estimate
+    from estimation.whatif import roll_out, roll_out_batch, shadow_stride, state_from_estimate
     from tep_casadi.disturbances import STEP_H
     from tep_casadi.regulatory.actions import parse_action
     from tep_casadi.regulatory.closed_loop import STEPS_PER_SCAN
@@ -104,6 +106,10 @@ def run_whatif(args: argparse.Namespace) -> dict:
     if not (math.isfinite(args.at) and 0 < args.at < suite.horizon_h):
         raise plant_cli.BadInput(f"argument --at: {args.at:g} h must be inside the scenario's 0-{suite.horizon_h:g} h horizon")
     plant_cli.steps_of(args.horizon_h, "--horizon-h", max_hours=MAX_WHATIF_H)
+    try:
+        shadow_stride(args.shadow_step_s)
+    except ValueError as exc:
+        raise plant_cli.BadInput(f"argument --shadow-step-s: {exc}") from None
     scans = int(round(args.at / (STEPS_PER_SCAN * STEP_H)))
     loop = simulator_for(scenario, seed, BASELINE, args.at + args.horizon_h)
     rec = loop.run(scans, scenario.setpoints)
@@ -113,11 +119,11 @@ def run_whatif(args: argparse.Namespace) -> dict:
     est = filter_record(PlantEKF(), rec.steps, rec.y, rec.xmv, loop.plant.gas_due, loop.plant.product_due)[-1]
     start = state_from_estimate(est, loop.state.step, loop.state.y, rec.xmv[-1])
     w = est.disturbance_vector()
-    predicted = predict(start, loop.controller, loop.setpoints, action, args.horizon_h, w)
-    hold = predict(start, loop.controller, loop.setpoints, None, args.horizon_h, w)
+    predicted, hold = roll_out_batch(start, loop.controller, loop.setpoints, [action, None], args.horizon_h, w,
+                                     args.shadow_step_s)
     actual = roll_out(loop, action, args.horizon_h)
     return {"scenario": scenario.id, "seed": seed, "at_h": round(scans * STEPS_PER_SCAN * STEP_H, 6),
-            "horizon_h": args.horizon_h, "action": json.loads(args.action),
+            "horizon_h": args.horizon_h, "shadow_step_s": args.shadow_step_s, "action": json.loads(args.action),
             "inferred_disturbances": {k: round(v, 6) for k, v in est.disturbances.items()},
             "predicted": predicted.as_dict(), "hold": hold.as_dict(), "actual": actual.as_dict()}
 
@@ -164,13 +170,47 @@ def _cmd_study(args: argparse.Namespace) -> int:
     return 0 if result.consistent else 1
 
 
-def _cmd_bench(args: argparse.Namespace) -> int:
-    """Each layer's timings from its own bench module, in one run (so ratios compare)."""
-    from estimation.bench import run_estimation_benchmark
-    from tep_casadi.bench import run_benchmark
+def _cmd_shadow_step(args: argparse.Namespace) -> int:
+    from scenarios.report.load import load
+    from scenarios.report.shadow_step import shadow_step_markdown, shadow_step_study, write_shadow_step
 
-    report = {**run_benchmark(hours=args.hours), **run_estimation_benchmark()}
-    print(json.dumps(report, indent=None if args.json else 2))
+    if not (math.isfinite(args.horizon_h) and SCAN_H <= args.horizon_h <= MAX_WHATIF_H):
+        raise plant_cli.BadInput(f"argument --horizon-h: {args.horizon_h:g} h is outside one 36-s scan "
+                                 f"({SCAN_H:g} h) to {MAX_WHATIF_H:g} h")
+    if args.limit is not None and args.limit < 1:
+        raise plant_cli.BadInput(f"argument --limit: {args.limit} is not a positive number of starts")
+    out = Path(args.out) if args.out else Path(args.campaign) / "shadow_step"
+    if out.exists() and not out.is_dir():
+        raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
+    study = shadow_step_study(load(Path(args.campaign)), horizon_h=args.horizon_h, limit=args.limit)
+    write_shadow_step(study, out)
+    print(shadow_step_markdown(study), end="")
+    print(f"written to {out}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    """Each layer's timings from its own bench module and the benchmark's own, in one run
+    (so ratios compare)."""
+    from scenarios.bench import run_all
+
+    if not (math.isfinite(args.hours) and 0 < args.hours <= MAX_RUN_H):
+        raise plant_cli.BadInput(f"argument --hours: {args.hours:g} is not a run length in (0, {MAX_RUN_H:g}] h")
+    if args.repeats < 1:
+        raise plant_cli.BadInput(f"argument --repeats: {args.repeats} is not a positive count")
+    dirs = [Path(d) for d in args.report or ()]
+    for d in dirs:
+        if not (d / "manifest.json").is_file():
+            raise plant_cli.BadInput(f"argument --report: {d} is not a campaign directory (no manifest.json)")
+    report = run_all(hours=args.hours, repeats=args.repeats, compile_fresh=args.compile, campaigns=dirs)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(json.dumps({k: v for k, v in report.items() if k != "rows"}, indent=2))
+        for row in report["rows"]:
+            mark = {True: "meets", False: "MISSES", None: "-"}[row["meets"]]
+            hps = "" if row["simulated_h_per_s"] is None else f"  ({row['simulated_h_per_s']:g} simulated h/s)"
+            print(f"{row['what']}: {row['figure']} {row['unit']} (goal {row['goal']}: {mark}){hps}")
     return 0
 
 
@@ -200,7 +240,12 @@ def build_parser() -> argparse.ArgumentParser:
     asm_cli.register(sub)
     bench = sub.add_parser("bench", help="time the plant, the closed loop and the estimator (and tep-studio beside them)")
     bench.add_argument("--hours", type=float, default=2.0, help="simulated time of the timed open-loop run, h")
-    bench.add_argument("--json", action="store_true", help="compact JSON")
+    bench.add_argument("--json", action="store_true", help="one line of JSON, the table's rows included")
+    bench.add_argument("--repeats", type=int, default=1, help="repeats of the 48-h episodes (best is kept)")
+    bench.add_argument("--compile", action="store_true",
+                       help="also compile the sensitivity Jacobians into an empty cache (minutes)")
+    bench.add_argument("--report", nargs=2, metavar="CAMPAIGN", default=None,
+                       help="also time `report` over two campaign directories, cold and warm")
     bench.set_defaults(func=_cmd_bench)
     quick = sub.add_parser("quickstart", help="run the baseline and reference campaigns, compare and report them")
     quick.add_argument("--out", default="runs", help="folder for the two campaigns and the report (default: runs)")
@@ -239,6 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
     wi.add_argument("--at", type=float, required=True, help="hours into the scenario")
     wi.add_argument("--action", required=True, help='action JSON, e.g. {"kind": "activate", "component": "trims"}')
     wi.add_argument("--horizon-h", type=float, default=6.0, help=f"rollout horizon, h (at most {MAX_WHATIF_H:g})")
+    wi.add_argument("--shadow-step-s", type=float, default=SHADOW_STEP_S,
+                    help=f"the shadow's RK4 step, s: 1.8, 3.6 or 7.2 (default {SHADOW_STEP_S:g}; the plant keeps 1.8)")
     wi.add_argument("--json", action="store_true")
     wi.set_defaults(func=_cmd_whatif)
     report = sub.add_parser("report", help="the paper's tables and figures and the episode viewer from campaigns")
@@ -256,6 +303,13 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("--temperature-floor", type=float, default=None, help="temperature margin floor, degC")
     val.add_argument("--out", default=None, help="output directory (default: CAMPAIGN/validator_study)")
     val.set_defaults(func=_cmd_study)
+    step = kinds.add_parser("shadow-step", help="the shadow's 6-h prediction error at a 3.6-s and 7.2-s RK4 step "
+                                                "against 1.8 s, from every start a campaign logged")
+    step.add_argument("--campaign", required=True, help="a supervised campaign with the shadow on")
+    step.add_argument("--horizon-h", type=float, default=6.0, help="rollout horizon, h")
+    step.add_argument("--limit", type=int, default=None, help="use only the first N logged starts")
+    step.add_argument("--out", default=None, help="output directory (default: CAMPAIGN/shadow_step)")
+    step.set_defaults(func=_cmd_shadow_step)
     return parser
 
 

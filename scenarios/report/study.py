@@ -124,7 +124,7 @@ def _predictions(ctx: ShadowContext, proposals: list[Proposal], horizons_h: list
     for p in proposals:
         actions.setdefault(p.action.model_dump_json(), p.action)
     outcomes = roll_out_horizons(ctx.start, ctx.controller, ctx.setpoints, list(actions.values()), horizons_h,
-                                 ctx.w_held)
+                                 ctx.w_held, ctx.step_s)
     keys = list(actions)
     return {h: (lambda table: lambda action: table[None if action is None else action.model_dump_json()])(
         dict(zip(keys, row))) for h, row in zip(horizons_h, outcomes)}

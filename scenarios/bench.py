@@ -1,0 +1,210 @@
+"""``tep-asm bench``: every row of the speed table in one run, tep-studio beside them.
+
+Each layer times itself (``tep_casadi.bench``, ``estimation.bench``, ``asm.bench``); this
+module adds what only the benchmark can run - a 48-h scripted episode with the
+EKF-started shadow against the same episode under the reference controller alone, the
+start-up a command and a campaign worker pay (in a fresh interpreter), a 48-h closed loop
+through ``tep-asm simulate`` - and, when asked, the fresh-machine compile of the
+sensitivity Jacobians and a report over two campaigns. Figures are best of a few
+repeats; the machine's speed varies, so the ratios measured in this one run are what
+compares. ``rows`` restates the issue's table: figure, goal, simulated hours per wall
+second where a figure simulates time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from threadpoolctl import threadpool_limits
+
+from scenarios.campaign import BENCHMARK
+from scenarios.configs import REFERENCE_CONFIG, config
+from scenarios.episode import run_episode
+from scenarios.model import load_suite
+
+EPISODE = ("S1", 1)  # the issue's 48-h scripted episode: a compound fault, seed 1
+STUDIO_H_PER_S = 47.0  # tep-studio's published RK4 figure, simulated hours per second
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of the speed table."""
+
+    what: str
+    figure: float | None
+    unit: str
+    goal: str
+    meets: bool | None
+    simulated_h_per_s: float | None = None
+    tep_studio: float | None = None  # the same run's tep-studio figure, where there is one
+
+
+def _best(fn, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def episode_times(repeats: int = 1) -> dict[str, float]:
+    """The 48-h scripted (EKF) episode and the reference alone, interleaved, one BLAS thread."""
+    suite = load_suite(BENCHMARK)
+    scenario = next(s for s in suite.scenarios if s.id == EPISODE[0])
+    scripted, reference = config("scripted"), REFERENCE_CONFIG
+    with threadpool_limits(limits=1):
+        run_episode(scenario, EPISODE[1], reference, 1.0)  # load the compiled code
+        run_episode(scenario, EPISODE[1], scripted, 1.0)
+        t_ref, t_scr = float("inf"), float("inf")
+        for _ in range(repeats):
+            t_ref = min(t_ref, _best(lambda: run_episode(scenario, EPISODE[1], reference, suite.horizon_h), 1))
+            t_scr = min(t_scr, _best(lambda: run_episode(scenario, EPISODE[1], scripted, suite.horizon_h), 1))
+    return {"scripted_episode_48h_s": round(t_scr, 3), "reference_episode_48h_s": round(t_ref, 3),
+            "scripted_over_reference": round(t_scr / t_ref, 2)}
+
+
+_FIRST_SCAN = """
+import time
+t0 = time.perf_counter()
+from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator
+from tep_casadi.regulatory.controller import REFERENCE
+sim = ClosedLoopSimulator(configuration=REFERENCE)
+sim.advance(1)
+print(time.perf_counter() - t0)
+"""
+
+
+def startup_s(repeats: int = 3) -> float:
+    """Import, build and load up to the first closed-loop scan, in a fresh interpreter
+    (what every campaign worker and ``simulate`` pay); the interpreter's own start is not
+    counted. The compile cache is warm (a first run compiles once per machine)."""
+    runs = [float(subprocess.run([sys.executable, "-c", _FIRST_SCAN], check=True, capture_output=True,
+                                 text=True).stdout.strip()) for _ in range(repeats)]
+    return min(runs)
+
+
+def simulate_wall_s(hours: float, controller: str, repeats: int = 2) -> float:
+    """``tep-asm simulate``'s own ``wall_s`` (construction, stepping, CSV rows)."""
+    cmd = [sys.executable, "-m", "scenarios.cli", "simulate", "--hours", f"{hours:g}", "--controller", controller,
+           "--json"] + (["--idv", "1@1"] if controller != "open" else [])
+    return min(json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)["wall_s"]
+               for _ in range(repeats))
+
+
+_COMPILE = """
+import time
+t0 = time.perf_counter()
+from estimation.sensitivity import _jacobian_functions
+_jacobian_functions()
+print(time.perf_counter() - t0)
+"""
+
+
+def fresh_compile() -> dict[str, float]:
+    """The sensitivity Jacobians compiled into an empty cache, in a child process: wall
+    time and the largest resident set of the child and its compiler (ru_maxrss of the
+    children, the largest one)."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, TEP_ASM_CACHE=cache)
+        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        out = subprocess.run([sys.executable, "-c", _COMPILE], check=True, capture_output=True, text=True, env=env)
+        peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return {"jacobian_compile_s": round(float(out.stdout.strip()), 1),
+            "jacobian_compile_peak_gb": round(max(peak_kb, before) / 1024 ** 2, 2)}
+
+
+def report_times(campaigns: list[Path], workers: int = 2) -> dict[str, float]:
+    """``tep-asm report`` over ``campaigns``: with an empty figure cache, then again."""
+    from tep_casadi.codegen import cache_dir
+
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, TEP_ASM_CACHE=str(Path(tmp) / "cache" / "casadi"))
+        if cache_dir().exists():  # keep the compiled code, start the figures cold
+            shutil.copytree(cache_dir(), env["TEP_ASM_CACHE"])
+        times = []
+        for i in range(2):
+            cmd = [sys.executable, "-m", "scenarios.cli", "report", *map(str, campaigns), "--out",
+                   str(Path(tmp) / f"report{i}")]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
+            times.append(time.perf_counter() - t0)
+    return {"report_cold_s": round(times[0], 1), "report_warm_s": round(times[1], 1)}
+
+
+def _rows(r: dict) -> list[Row]:
+    def ratio(a, b):
+        return None if a is None or b is None else round(a / b, 2)
+
+    hps = lambda hours, s: None if s in (None, 0) else round(hours / s, 1)  # noqa: E731
+    rows = [
+        Row("one EKF step (one 36-s scan)", r["ekf_step_ms"], "ms", "<= 0.3 ms", r["ekf_step_ms"] <= 0.3,
+            hps(0.01, r["ekf_step_ms"] / 1e3)),
+        Row("48-h scripted episode (EKF shadow) / the reference alone, same run", r["scripted_over_reference"],
+            "x", "<= 4x", r["scripted_over_reference"] <= 4.0, hps(48.0, r["scripted_episode_48h_s"])),
+        Row("one 6-h shadow rollout (1.8-s step)", r["whatif_6h_ms"], "ms", "<= 10 ms", r["whatif_6h_ms"] <= 10.0,
+            hps(6.0, r["whatif_6h_ms"] / 1e3)),
+        Row("one 6-h shadow rollout (3.6-s step)", r["whatif_6h_3p6s_step_ms"], "ms", "<= 10 ms",
+            r["whatif_6h_3p6s_step_ms"] <= 10.0, hps(6.0, r["whatif_6h_3p6s_step_ms"] / 1e3)),
+        Row("one full validation (action + hold), alone", r["validation_ms"], "ms", "<= 20 ms",
+            r["validation_ms"] <= 20.0),
+        Row("one full validation, in an episode (hold reused)", r["validation_in_episode_ms"], "ms", "<= 20 ms",
+            r["validation_in_episode_ms"] <= 20.0),
+        Row("16 candidate actions x 6 h, one batched call / one rollout", r["batch_16x6h_over_one"], "x", "<= 4x",
+            r["batch_16x6h_over_one"] <= 4.0, hps(96.0, r["batch_16x6h_ms"] / 1e3)),
+        Row("48-h closed loop through `simulate` (wall_s), tep-studio's closed loop / ours",
+            ratio(r["tep_studio_closed_loop_48h_s"], r["simulate_closed_loop_48h_wall_s"]), "x", ">= 5x",
+            None if r["tep_studio_closed_loop_48h_s"] is None
+            else r["tep_studio_closed_loop_48h_s"] / r["simulate_closed_loop_48h_wall_s"] >= 5.0,
+            hps(48.0, r["simulate_closed_loop_48h_wall_s"]), r["tep_studio_closed_loop_48h_s"]),
+        Row("48-h closed loop in process, tep-studio's / ours", r["closed_loop_speedup_vs_tep_studio"], "x",
+            ">= 5x", None if r["closed_loop_speedup_vs_tep_studio"] is None
+            else r["closed_loop_speedup_vs_tep_studio"] >= 5.0, hps(48.0, r["closed_loop_48h_s"]),
+            r["tep_studio_closed_loop_48h_s"]),
+        Row("2-h open loop through `simulate` (wall_s)", r["simulate_open_loop_2h_wall_s"], "s",
+            "start-up <= 0.3 s", None, hps(2.0, r["simulate_open_loop_2h_wall_s"]), r["tep_studio_run_s"]),
+        Row("start-up before the first scan (fresh interpreter, warm cache)", r["startup_s"], "s", "<= 0.3 s",
+            r["startup_s"] <= 0.3),
+    ]
+    if "jacobian_compile_s" in r:
+        rows.append(Row("sensitivity Jacobians compiled on an empty cache", r["jacobian_compile_s"], "s",
+                        "<= 90 s, <= 1.5 GB", r["jacobian_compile_s"] <= 90 and r["jacobian_compile_peak_gb"] <= 1.5))
+    if "report_cold_s" in r:
+        rows.append(Row("report over two campaigns, empty figure cache", r["report_cold_s"], "s", "<= 30 s",
+                        r["report_cold_s"] <= 30))
+        rows.append(Row("the same report again (figures cached)", r["report_warm_s"], "s", "<= 30 s",
+                        r["report_warm_s"] <= 30))
+    return rows
+
+
+def run_all(hours: float = 2.0, repeats: int = 1, compile_fresh: bool = False,
+            campaigns: list[Path] | None = None) -> dict:
+    """Every figure, in one process (and its children), as one JSON-able document."""
+    from asm.bench import run_asm_benchmark
+    from estimation.bench import run_estimation_benchmark
+    from tep_casadi.bench import run_benchmark
+
+    r: dict = fresh_compile() if compile_fresh else {}  # first: the children's peak memory is a maximum
+    r.update(run_benchmark(hours=hours))
+    r.update(run_estimation_benchmark())
+    asm = run_asm_benchmark()
+    r.update(validation_ms=asm.validation_ms, validation_in_episode_ms=asm.validation_in_episode_ms,
+             summary_ms=asm.summary_ms)
+    r.update(episode_times(repeats))
+    r["startup_s"] = round(startup_s(), 3)
+    r["simulate_open_loop_2h_wall_s"] = simulate_wall_s(2.0, "open")
+    r["simulate_closed_loop_48h_wall_s"] = simulate_wall_s(48.0, "reference")
+    r["tep_studio_published_h_per_s"] = STUDIO_H_PER_S
+    if campaigns:
+        r.update(report_times(campaigns))
+    r["rows"] = [asdict(row) for row in _rows(r)]
+    return r
