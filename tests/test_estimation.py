@@ -146,8 +146,10 @@ def test_actions_parse():
 
 def test_the_estimators_bench_module_reports_its_two_timings():
     """``tep-asm bench``'s estimator figures come from estimation.bench (each layer times
-    itself): one EKF step and one 6-h rollout, both positive, in milliseconds."""
+    itself): one EKF step, one 6-h rollout at 1.8 and 3.6 s, 16 rollouts batched and
+    alone, all positive, in milliseconds (and the batch's ratio to one rollout)."""
     from estimation.bench import run_estimation_benchmark
 
     r = run_estimation_benchmark()
-    assert set(r) == {"ekf_step_ms", "whatif_6h_ms"} and all(v > 0 for v in r.values())
+    assert set(r) == {"ekf_step_ms", "whatif_6h_ms", "whatif_6h_3p6s_step_ms", "batch_16x6h_ms",
+                      "batch_16x6h_over_one", "sixteen_alone_16x6h_ms"} and all(v > 0 for v in r.values())
