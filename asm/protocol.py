@@ -87,7 +87,9 @@ class ShadowContext:
                 "true": st.true.tolist(), "controller": self.controller.tolist(), "setpoints": self.setpoints.tolist(),
                 "w_held": None if self.w_held is None else np.asarray(self.w_held).tolist(),
                 "validator": {"last_move_h": dict(self.validator.last_move_h), "accepted": self.validator.accepted},
-                "active": {k: bool(v) for k, v in self.active.items()}, "step_s": self.step_s}
+                "active": {k: bool(v) for k, v in self.active.items()},
+                # the step only when it is not the kernel's: a log at 1.8 s reads as before
+                **({} if self.step_s == KERNEL_STEP_S else {"step_s": self.step_s})}
 
     @classmethod
     def from_dict(cls, d: dict) -> "ShadowContext":
