@@ -269,9 +269,11 @@ class ClosedLoopSimulator:
             raise ValueError("the closed loop starts scans on the 36-s grid")
         m = self.plant.stride
         per_scan = STEPS_PER_SCAN // m  # model steps per scan
-        recs: dict[str, list] = {"y": [], "true": [], "xmv": [], "diag": [], "steps": [], "scan_steps": []}
+        rows = n_scans * per_scan  # the record is written in place, each row once
+        y_out, true_out = np.empty((rows, len(tags.XMEAS))), np.empty((rows, len(tags.TRUE_OUTPUTS)))
+        xmv_out, diag_out = np.empty((rows, len(tags.XMV))), np.empty((n_scans, len(tags.CONTROLLER_DIAGNOSTICS)))
         ends: list[ScanEnd] = []
-        done = 0
+        first_step, done, row = s.step, 0, 0
         while done < n_scans and s.trip is Trip.NONE:
             n = next(c for c in SCAN_LOOP_SIZES if c <= n_scans - done)
             scan_steps = s.step + STEPS_PER_SCAN * np.arange(n)
@@ -288,13 +290,11 @@ class ClosedLoopSimulator:
             codes = trip[:, 0]
             hit = np.flatnonzero(codes > 0)
             take = codes.size if hit.size == 0 else int(hit[0]) + 1
-            recs["steps"].append(s.step + m * (1 + np.arange(take)))
-            recs["y"].append(y_steps[:take].copy())
-            recs["true"].append(true[:take].copy())
-            recs["xmv"].append(np.repeat(xmv, per_scan, axis=0)[:take].copy())
             n_scans_done = -(-take // per_scan)
-            recs["diag"].append(diag[:n_scans_done].copy())
-            recs["scan_steps"].append(scan_steps[:n_scans_done])
+            y_out[row:row + take] = y_steps[:take]
+            true_out[row:row + take] = true[:take]
+            xmv_out[row:row + n * per_scan].reshape(n, per_scan, -1)[...] = xmv[:, None, :]
+            diag_out[done:done + n_scans_done] = diag[:n_scans_done]
             trip_code = Trip(int(codes[take - 1]))
             if keep_ends:  # every scan but the last ends untripped, on its carried values
                 for i in range(n_scans_done - 1):
@@ -316,10 +316,8 @@ class ClosedLoopSimulator:
             if keep_ends:
                 ends.append(ScanEnd(s, self.controller.copy()))
             done += n_scans_done
-        cat = lambda k, w: np.concatenate(recs[k]) if recs[k] else np.empty((0, w))  # noqa: E731
+            row += take
         return ScanRecord(
-            steps=np.concatenate(recs["steps"]) if recs["steps"] else np.empty(0, int),
-            y=cat("y", len(tags.XMEAS)), true=cat("true", len(tags.TRUE_OUTPUTS)), xmv=cat("xmv", len(tags.XMV)),
-            scan_steps=np.concatenate(recs["scan_steps"]) if recs["scan_steps"] else np.empty(0, int),
-            diagnostics=cat("diag", len(tags.CONTROLLER_DIAGNOSTICS)), ends=tuple(ends),
+            steps=first_step + m * (1 + np.arange(row)), y=y_out[:row], true=true_out[:row], xmv=xmv_out[:row],
+            scan_steps=first_step + STEPS_PER_SCAN * np.arange(done), diagnostics=diag_out[:done], ends=tuple(ends),
         )
