@@ -10,6 +10,7 @@ to each hard limit, and the product grade at the end.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -47,7 +48,7 @@ SHADOW_STEP_S = KERNEL_STEP_S
 def shadow_stride(step_s: float) -> int:
     """Kernel steps per shadow step; a shadow step is 1.8, 3.6 or 7.2 s (it divides the
     36-s scan and the analyzers' sample periods)."""
-    m = int(round(step_s / KERNEL_STEP_S))
+    m = int(round(step_s / KERNEL_STEP_S)) if math.isfinite(step_s) else 0
     if m not in SHADOW_STRIDES or abs(m * KERNEL_STEP_S - step_s) > 1e-9:
         raise ValueError(f"a shadow step of {step_s:g} s: one of {', '.join(f'{n * KERNEL_STEP_S:g}' for n in SHADOW_STRIDES)} s")
     return m

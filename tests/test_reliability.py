@@ -99,6 +99,14 @@ def _bad_cases(tmp: Path, campaign: Path) -> dict[str, list[str]]:
         "initial-state true": ["simulate", "--initial-state", str(_text(tmp / "x0.json", '{"reactor_pressure_true": true}'))],
         "whatif --horizon-h 1000": ["whatif", "--scenario", "S1", "--at", "3", "--action", '{"kind": "none"}',
                                     "--horizon-h", "1000"],
+        "whatif --shadow-step-s 5": ["whatif", "--scenario", "S1", "--at", "3", "--action", '{"kind": "none"}',
+                                     "--shadow-step-s", "5"],
+        "bench --hours 0": ["bench", "--hours", "0"],
+        "bench --repeats 0": ["bench", "--repeats", "0"],
+        "bench --report of no campaign": ["bench", "--report", str(tmp), str(campaign)],
+        "shadow-step of an unsupervised campaign": ["study", "shadow-step", "--campaign", str(campaign)],
+        "shadow-step --horizon-h 0": ["study", "shadow-step", "--campaign", str(campaign), "--horizon-h", "0"],
+        "shadow-step --limit 0": ["study", "shadow-step", "--campaign", str(campaign), "--limit", "0"],
     }
 
 
