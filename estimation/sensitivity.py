@@ -28,7 +28,7 @@ import numpy as np
 
 from tep_casadi import tags
 from tep_casadi.files import atomic_write
-from tep_casadi.codegen import BufferedFunction, cache_dir, compile_function
+from tep_casadi.codegen import BufferedFunction, cache_dir, cached_function
 from tep_casadi.disturbances import IdvSchedule
 from tep_casadi.msflag import DEFAULT_MSFLAG, MSFlag
 from tep_casadi.plant import build
@@ -63,26 +63,56 @@ class SensitivityTable:
         return json.dumps(asdict(self), indent=1, sort_keys=True)
 
 
-@lru_cache(maxsize=1)
-def _jacobian_functions() -> tuple[BufferedFunction, BufferedFunction]:
+STEP_JAC_PARTS = 12  # functions the step Jacobian's columns are split into (see _step_jacobian)
+
+
+def _step_jacobian() -> ca.Function:
+    """d(next carried, y)/d(carried) and d(...)/d(xmv) of one plant step, uncompiled.
+
+    The entries are CasADi's symbolic Jacobian of the step, node for node, so compiled at
+    any gcc level they are the same numbers. As one C function (486k instructions) gcc -O2
+    needs minutes and about 3 GB; the columns are split into STEP_JAC_PARTS SX functions
+    of about equal size (each recomputes the part of the step it needs), called by one MX
+    function, and the C compiled at -O0 (see docs/estimation.md, "Compiling the
+    sensitivity Jacobians")."""
     f = build().step
     sym = {f.name_in(i): ca.SX.sym(f.name_in(i), f.size1_in(i), f.size2_in(i)) for i in range(f.n_in())}
     out = f.call(sym)
     carried = ca.vertcat(sym["x"], sym["vcv"], sym["an_held"], sym["an_sample"])
-    xmv = sym["xmv"]
     nxt = ca.vertcat(out["x_next"], out["vcv_next"], out["an_held_next"], out["an_sample_next"], out["y"])
     inputs = [sym[n] for n in sym]
-    step_jac = ca.Function("sens_step_jac", inputs,
-                           [ca.densify(ca.jacobian(nxt, carried)), ca.densify(ca.jacobian(nxt, xmv))],
-                           list(sym), ["d_carried", "d_xmv"])
+    jac = ca.densify(ca.horzcat(ca.jacobian(nxt, carried), ca.jacobian(nxt, sym["xmv"])))
+    cost = np.array([ca.Function("c", inputs, [jac[:, j]]).n_instructions() for j in range(jac.size2())], float)
+    cum = np.concatenate([[0.0], np.cumsum(cost)])
+    bounds = sorted({0, jac.size2(), *(int(np.searchsorted(cum, cum[-1] * i / STEP_JAC_PARTS))
+                                      for i in range(1, STEP_JAC_PARTS))})
+    parts = [ca.Function(f"sens_step_jac_part{i}", inputs, [jac[:, a:b]])
+             for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))]
+    mx = [ca.MX.sym(f.name_in(i), f.size1_in(i), f.size2_in(i)) for i in range(f.n_in())]
+    whole = ca.horzcat(*[p(*mx) for p in parts])
+    nc = carried.numel()
+    return ca.Function("sens_step_jac", mx, [whole[:, :nc], whole[:, nc:]], list(sym), ["d_carried", "d_xmv"])
+
+
+def _ctrl_jacobian() -> ca.Function:
+    """d(xmv, c_next)/d(y, c, setpoints) of one controller scan, uncompiled."""
     g = scan_function()
     gs = {g.name_in(i): ca.SX.sym(g.name_in(i), g.size1_in(i), g.size2_in(i)) for i in range(g.n_in())}
     go = g.call(gs)
     both = ca.vertcat(go["xmv"], go["c_next"])
-    ctrl_jac = ca.Function("sens_ctrl_jac", [gs[n] for n in gs],
-                           [ca.densify(ca.jacobian(both, gs["y"])), ca.densify(ca.jacobian(both, gs["c"])),
-                            ca.densify(ca.jacobian(both, gs["setpoints"]))], list(gs), ["dy", "dc", "dsp"])
-    return BufferedFunction(compile_function(step_jac)), BufferedFunction(compile_function(ctrl_jac))
+    return ca.Function("sens_ctrl_jac", [gs[n] for n in gs],
+                       [ca.densify(ca.jacobian(both, gs["y"])), ca.densify(ca.jacobian(both, gs["c"])),
+                        ca.densify(ca.jacobian(both, gs["setpoints"]))], list(gs), ["dy", "dc", "dsp"])
+
+
+@lru_cache(maxsize=1)
+def _jacobian_functions() -> tuple[BufferedFunction, BufferedFunction]:
+    """The two Jacobians compiled (-O0: huge straight-line code, evaluated 1050 times a
+    table) and found by source key, so a warm cache builds neither."""
+    step = cached_function("sens_step_jac", _step_jacobian, args=(STEP_JAC_PARTS,), sources=(__file__,),
+                           optimize="-O0")
+    ctrl = cached_function("sens_ctrl_jac", _ctrl_jacobian, sources=(__file__,), optimize="-O0")
+    return BufferedFunction(step), BufferedFunction(ctrl)
 
 
 def _settled(configuration: Configuration, setpoints: np.ndarray) -> ClosedLoopSimulator:
