@@ -22,6 +22,7 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass
 from functools import lru_cache
+from itertools import pairwise
 
 import casadi as ca
 import numpy as np
@@ -87,7 +88,7 @@ def _step_jacobian() -> ca.Function:
     bounds = sorted({0, jac.size2(), *(int(np.searchsorted(cum, cum[-1] * i / STEP_JAC_PARTS))
                                       for i in range(1, STEP_JAC_PARTS))})
     parts = [ca.Function(f"sens_step_jac_part{i}", inputs, [jac[:, a:b]])
-             for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:]))]
+             for i, (a, b) in enumerate(pairwise(bounds))]
     mx = [ca.MX.sym(f.name_in(i), f.size1_in(i), f.size2_in(i)) for i in range(f.n_in())]
     whole = ca.horzcat(*[p(*mx) for p in parts])
     nc = carried.numel()

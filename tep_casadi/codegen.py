@@ -28,7 +28,7 @@ import tempfile
 import time
 import warnings
 from collections.abc import Callable, Iterable
-from functools import lru_cache
+from functools import cache, lru_cache
 from pathlib import Path
 
 import casadi as ca
@@ -116,7 +116,7 @@ def _library(function: ca.Function, cc: str, flags: tuple[str, ...]) -> Path | N
             partial = target.with_suffix(f".{os.getpid()}.tmp")
             proc = subprocess.run(
                 [cc, *flags, str(Path(tmp, c_name)), "-o", str(partial), "-lm"],
-                capture_output=True, text=True,
+                capture_output=True, text=True, check=False,
             )
             if proc.returncode != 0:
                 partial.unlink(missing_ok=True)
@@ -160,7 +160,7 @@ def _process_start() -> float:
 _IMPORTED = time.time()
 
 
-@lru_cache(maxsize=None)
+@cache
 def _source_digest(extra: tuple[str, ...]) -> tuple[str, bool]:
     """(sha256 over the model's sources, whether every one predates this process). The
     sources are every .py and .json file of the tep_casadi package plus ``extra``."""

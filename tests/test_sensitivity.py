@@ -1,6 +1,6 @@
 """Sensitivity tables: linearized closed-loop gains against finite closed-loop steps.
 
-Slow tier: the Jacobian functions take about three minutes to compile on a fresh cache.
+Slow tier: the Jacobian functions take about a minute to compile on a fresh cache (docs/estimation.md).
 """
 
 import numpy as np
