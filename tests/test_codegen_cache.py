@@ -2,6 +2,7 @@
 
 import os
 import shutil
+import time
 from pathlib import Path
 
 import casadi as ca
@@ -56,10 +57,11 @@ def test_optimization_level_is_part_of_the_key_and_not_of_the_result(cache):
         codegen.compile_function(_square_plus("cg_level", 0.5), optimize="-Ofast")
 
 
-def test_cached_function_skips_the_build_when_warm(cache, tmp_path):
+def test_cached_function_skips_the_build_when_warm(cache, tmp_path, monkeypatch):
     src = tmp_path / "model_src.py"
     src.write_text("C = 1.0\n")
-    os.utime(src, (1e9, 1e9))  # written before this process started, as an installed source
+    # every source predates the process (not so for a file edited a second ago)
+    monkeypatch.setattr(codegen, "_process_start", lambda: time.time() + 10.0)
     calls = []
 
     def build():
