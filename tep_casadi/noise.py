@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from tep_casadi import constants as k
-from tep_casadi.codegen import BufferedFunction, compile_function
+from tep_casadi.codegen import BufferedFunction, cached_function
 from tep_casadi import rng, tags
 from tep_casadi.msflag import MSFlag
 
@@ -136,6 +136,11 @@ def _exact_jump(g, power: int):
 
 @lru_cache(maxsize=None)
 def _continuous_noise_function(n_values: int, n_steps: int) -> ca.Function:
+    return cached_function(f"tep_noise_block{n_steps}", lambda: _noise_block(n_values, n_steps),
+                           args=(n_values, n_steps))
+
+
+def _noise_block(n_values: int, n_steps: int) -> ca.Function:
     """Compiled: the continuous measurements' noise of ``n_steps`` output calls, each
     from the generator state before its first draw. Value j starts from the state
     jumped 12 j draws ahead, then steps twelve times; the values are independent
@@ -152,7 +157,7 @@ def _continuous_noise_function(n_values: int, n_steps: int) -> ca.Function:
             total = total + g / k.RNG_MODULUS
         out.append((total - 6.0) * std[j])
     f = ca.Function("tep_noise_call", [base, std], [ca.vertcat(*out)], ["base", "std"], ["v"])
-    return compile_function(f.map(f"tep_noise_block{n_steps}", "serial", n_steps, [1], []))
+    return f.map(f"tep_noise_block{n_steps}", "serial", n_steps, [1], [])
 
 
 class MeasurementNoise:

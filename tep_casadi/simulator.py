@@ -18,11 +18,11 @@ import numpy as np
 from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.analyzers import sample_schedule
-from tep_casadi.codegen import BufferedFunction, compile_function
+from tep_casadi.codegen import BufferedFunction, cached_function
 from tep_casadi.disturbances import STEP_H, DisturbanceRealization, IdvSchedule
 from tep_casadi.msflag import DEFAULT_MSFLAG, MSFlag
 from tep_casadi.noise import MeasurementNoise, NoiseBlock
-from tep_casadi.plant import NT, NU, NY, PlantFunctions, Trip, build, chunk
+from tep_casadi.plant import NT, NU, NY, Trip, build, chunk
 
 CHUNK_SIZES = (200, 20, 1)  # compiled loop lengths, largest first (20 steps = one 36-s scan)
 _BLOCK_STEPS = 2000  # exogenous inputs are generated an hour at a time
@@ -94,12 +94,13 @@ class NonFiniteStateError(RuntimeError):
 
 @lru_cache(maxsize=None)
 def _compiled(n_steps: int) -> ca.Function:
-    return compile_function(chunk(build(), n_steps))
+    # found by the model's source key on a warm cache: no symbolic build at start-up
+    return cached_function(f"tep_chunk{n_steps}", lambda: chunk(build(), n_steps), args=(n_steps,))
 
 
 @lru_cache(maxsize=1)
 def _compiled_initial() -> ca.Function:
-    return compile_function(build().initial)
+    return cached_function("tep_initial", lambda: build().initial)
 
 
 class PlantSimulator:
@@ -131,7 +132,6 @@ class PlantSimulator:
         self.disturbances = disturbances or DisturbanceRealization(schedule, horizon_h, disturbance_seed)
         self.gas_due, self.product_due = sample_schedule(self.horizon_steps + _BLOCK_STEPS)
         self.noise = noise or MeasurementNoise(noise_seed, self.msflag, self.gas_due, self.product_due)
-        self.functions: PlantFunctions = build()
         self._loops: dict[int, BufferedFunction] = {}
         self._block: tuple | None = None
         if initial is not None:
@@ -264,7 +264,7 @@ class PlantSimulator:
         x, step = s.x, s.step
         for _ in range(n):
             _band, _first, w0, wh, w1, *_ = self._exogenous(step, 1)
-            x = np.array(self.functions.rk4(x, s.vcv, w0[0], wh[0], w1[0])).ravel()
+            x = np.array(build().rk4(x, s.vcv, w0[0], wh[0], w1[0])).ravel()
             step += 1
             bad = np.flatnonzero(~np.isfinite(x))
             if bad.size:

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from tep_casadi import tags
-from tep_casadi.codegen import BufferedFunction, compile_function
+from tep_casadi.codegen import BufferedFunction, cached_function
 from tep_casadi.disturbances import STEP_H, IdvSchedule
 from tep_casadi.plant import Trip, build, chunk
 from tep_casadi.regulatory.controller import Configuration, initial_state, scan_function
@@ -63,16 +63,22 @@ def closed_loop_scan(substeps: int = STEPS_PER_SCAN) -> ca.Function:
 @lru_cache(maxsize=None)
 def _compiled_scans(n_scans: int, substeps: int = STEPS_PER_SCAN) -> ca.Function:
     """``n_scans`` scans in one compiled call; the carried values are returned after
-    every scan (a column each), so a caller can stop at any scan without re-running."""
+    every scan (a column each), so a caller can stop at any scan without re-running.
+    Found by the model's source key on a warm cache (no symbolic build)."""
+    suffix = "" if substeps == STEPS_PER_SCAN else f"_{substeps}"
+    return cached_function(f"tep_scan_states{n_scans}{suffix}", lambda: _scan_states(n_scans, substeps),
+                           args=(n_scans, substeps))
+
+
+def _scan_states(n_scans: int, substeps: int) -> ca.Function:
     scan = closed_loop_scan(substeps)
     suffix = "" if substeps == STEPS_PER_SCAN else f"_{substeps}"
     loop = scan.mapaccum(f"tep_scan_loop{n_scans}{suffix}", n_scans, N_CARRIED)
     ins = [ca.MX.sym(scan.name_in(i), scan.size1_in(i), scan.size2_in(i) * (1 if i < N_CARRIED else n_scans))
            for i in range(scan.n_in())]
     outs = loop(*ins)
-    f = ca.Function(f"tep_scan_states{n_scans}{suffix}", ins, list(outs),
-                    [scan.name_in(i) for i in range(scan.n_in())], [scan.name_out(i) for i in range(scan.n_out())])
-    return compile_function(f)
+    return ca.Function(f"tep_scan_states{n_scans}{suffix}", ins, list(outs),
+                       [scan.name_in(i) for i in range(scan.n_in())], [scan.name_out(i) for i in range(scan.n_out())])
 
 
 @dataclass(frozen=True)
