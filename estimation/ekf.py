@@ -35,6 +35,8 @@ from tep_casadi.codegen import BufferedFunction, compile_function
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.plant import build
 
+from estimation import ekf_compiled as C
+
 STEPS_PER_SCAN = 20
 SCAN_H = STEPS_PER_SCAN * STEP_H
 
@@ -154,8 +156,11 @@ class Estimate:
         return w
 
 
-class PlantEKF:
-    """EKF over the augmented state, one step per regulatory scan."""
+class ReferenceEKF:
+    """EKF over the augmented state, one step per regulatory scan: the generic algebra
+    (dense 97 x 97 products, filterpy's update, a fresh osqp problem per projection).
+    ``PlantEKF`` is the same filter computed with its structure; this one is kept as the
+    reference it is tested against."""
 
     def __init__(self, x0: np.ndarray | None = None, x0_rel_std: float = 0.02,
                  state_noise_rel_per_sqrt_h: float = 1e-3) -> None:
@@ -240,6 +245,9 @@ class PlantEKF:
         self._project()
 
     def _project(self) -> None:
+        self._project_osqp()
+
+    def _project_osqp(self) -> None:
         """Project an estimate outside its bounds onto them: min (s - s^)' P^-1 (s - s^)
         subject to the bounds, solved by osqp in the whitened variable u (s = s^ + L u,
         P = L L'), so that no inverse of the ill-conditioned covariance is formed. Only
@@ -286,7 +294,98 @@ class PlantEKF:
         )
 
 
-def filter_record(ekf: PlantEKF, steps: np.ndarray, y: np.ndarray, xmv: np.ndarray, gas_due: np.ndarray,
+class PlantEKF(ReferenceEKF):
+    """The EKF of ``ReferenceEKF`` computed with its structure (``estimation.ekf_compiled``):
+    the one-step Jacobian from compiled stage Jacobians, the transition and the update on
+    the rows and columns that are not identity, the projection solved exactly on its
+    active set. Estimates equal the reference's to round-off (tests/test_ekf_compiled.py)."""
+
+    def __init__(self, x0: np.ndarray | None = None, x0_rel_std: float = 0.02,
+                 state_noise_rel_per_sqrt_h: float = 1e-3) -> None:
+        super().__init__(x0, x0_rel_std, state_noise_rel_per_sqrt_h)
+        self._stages = C.stage_jacobians(NX, ND, len(tags.XMV), _w_of)
+        self._q = np.zeros(N)
+        self._q[SLICE_X] = self._q_x
+        self._q[SLICE_D] = self._q_d
+
+    def predict(self, xmv: np.ndarray, gas_sample_offset: int | None, product_sample_offset: int | None) -> None:
+        """As ``ReferenceEKF.predict``."""
+        s, P = self.filter.x, self.filter.P
+        x, d = s[SLICE_X], s[SLICE_D]
+        j1 = C.step_jacobian(self._stages(x, d, xmv)[0], NX)  # (50, 59)
+        sampled = [(o, g) for o, g in ((gas_sample_offset, _GAS), (product_sample_offset, _PRODUCT)) if o]
+        powers = C.top_rows_power(j1, {STEPS_PER_SCAN} | {o for o, _ in sampled})
+        traj = self._scan(x, d, xmv)[0]  # (20, 50): states after each step
+        s_new = s.copy()
+        s_new[SLICE_X] = traj[-1]
+        q = self._q.copy()
+        if not sampled:
+            P_new = C.transform_covariance(P, _X_ROWS, powers[STEPS_PER_SCAN], NX + ND, _COPY_ROWS, _COPY_ROWS)
+        else:
+            lin, lin_rows, src = [powers[STEPS_PER_SCAN]], [_X_ROWS], np.arange(N)
+            for offset, group in sampled:
+                y_j, h_j = self._out(traj[offset - 1], d)
+                rows_p, rows_s = NX + ND + group, NX + ND + NA + group
+                lin.append(C.times_power(h_j.T[_ANALYZED[group]], powers[offset]))
+                lin_rows.append(rows_p)
+                src[rows_s] = rows_p  # shown <- pending
+                s_new[rows_s] = s[rows_p]
+                s_new[rows_p] = y_j[0][_ANALYZED[group]]
+                q[rows_p] = _SAMPLE_REGULARIZATION
+            lin_rows = np.concatenate(lin_rows)
+            copy = np.setdiff1d(_COPY_ROWS, lin_rows)
+            P_new = C.transform_covariance(P, lin_rows, np.vstack(lin), NX + ND, copy, src[copy])
+        P_new.flat[:: N + 1] += q
+        self.filter.x = s_new
+        self.filter.P = P_new
+        self.step += STEPS_PER_SCAN
+
+    def update(self, y: np.ndarray, new_gas: bool, new_product: bool) -> None:
+        """As ``ReferenceEKF.update``."""
+        shown = _SHOWN[(bool(new_gas), bool(new_product))]
+        s = self.filter.x
+        y_model, h_full = self._out(s[SLICE_X], s[SLICE_D])
+        hc = h_full.T[_CONT]  # (22, 59)
+        resid = np.concatenate([y[_CONT] - y_model[0][_CONT], y[_ANALYZED[shown]] - s[NX + ND + NA + shown]])
+        r = np.concatenate([_NOISE_VAR[_CONT], _NOISE_VAR[_ANALYZED[shown]]])
+        x_new, P_new = C.joseph_update(s, self.filter.P, hc, NX + ND, NX + ND + NA + shown, resid, r)
+        self.filter.x = x_new
+        self.filter.P = 0.5 * (P_new + P_new.T)
+        self._project()
+
+    def _project(self) -> None:
+        """As ``ReferenceEKF._project``, each QP solved exactly (``ekf_compiled.project_exact``)
+        with the same regularized covariance L L' = P + eps I; osqp if that does not settle."""
+        s = self.filter.x
+        violated = (s < self._lo) | (s > self._hi)
+        self.projected = bool(violated.any())
+        if not self.projected:
+            return
+        P = self.filter.P.copy()
+        P.flat[:: N + 1] += 1e-12 * max(np.trace(P) / N, 1e-30)
+        rows = np.flatnonzero(violated)
+        for _ in range(6):
+            try:
+                candidate = C.project_exact(s, P, rows, self._lo, self._hi)
+            except C.ProjectionNotSettled:
+                self._project_osqp()
+                return
+            tol = 1e-9 * np.maximum(1.0, np.abs(candidate))
+            outside = (candidate < self._lo - tol) | (candidate > self._hi + tol)
+            outside[rows] = False
+            if not outside.any():
+                break
+            rows = np.union1d(rows, np.flatnonzero(outside))
+        self.filter.x = np.clip(candidate, self._lo, self._hi)
+
+
+_X_ROWS = np.arange(NX)
+_COPY_ROWS = np.arange(NX, N)  # disturbances and samples: identity unless a sample is drawn
+_SHOWN = {(g, p): np.concatenate([_GAS if g else [], _PRODUCT if p else []]).astype(int)
+          for g in (False, True) for p in (False, True)}
+
+
+def filter_record(ekf: ReferenceEKF, steps: np.ndarray, y: np.ndarray, xmv: np.ndarray, gas_due: np.ndarray,
                   product_due: np.ndarray) -> list[Estimate]:
     """Run the filter over a recorded closed-loop stretch (rows per plant step, starting
     at a scan boundary): predict with each scan's command, update at each scan's end.

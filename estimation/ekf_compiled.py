@@ -1,0 +1,194 @@
+"""The EKF's arithmetic without the generic 97 x 97 algebra (issue 15): the same filter
+as ``estimation.ekf.ReferenceEKF`` (filterpy), computed with its structure.
+
+* **One-step Jacobian** by the chain rule through the four RK4 stages: one compiled call
+  gives the right-hand side's Jacobians at the stage points, BLAS composes them
+  (dk_i = F_i + c_i A_i dk_(i-1), J1 = [I 0] + h/6 (dk_1 + 2 dk_2 + 2 dk_3 + dk_4)). The
+  same derivative as CasADi's Jacobian of the whole step, a different rounding; that
+  Jacobian's generated code (350,000 instructions) took 0.32 ms, as much as the target
+  for the whole filter step.
+* **Scan transition** J1^20 by repeated squaring, as before, on the 50 rows that are not
+  identity ([[X, Y], [0, I]]^2 = [[X^2, XY + Y], [0, I]]); the powers at the analyzer
+  offsets are products of the squares already formed.
+* **phi P phi'**: phi is identity except the 50 plant-state rows (the power above, on the
+  59 [x, d] columns), the pending rows of a sampled analyzer (its output Jacobian times
+  the power at the sample offset) and that analyzer's shown rows (copies of the pending
+  ones), so phi P phi' is formed as two thin products and row/column copies.
+* **Update**: filterpy's Joseph form (filterpy ``ExtendedKalmanFilter.update``; Simon 2006,
+  *Optimal State Estimation*, eq. 5.19), K = P H' (H P H' + R)^-1, x += K (z - h),
+  P = (I - KH) P (I - KH)' + K R K', with the products distributed over I - KH so that
+  only the m = 22..41 measurement columns are multiplied:
+  (I - KH) P = P - K (HP) and [(I - KH) P](I - KH)' + K R K' = Q - (Q H' - K R) K' for
+  Q = (I - KH) P. H is the continuous outputs' Jacobian on the [x, d] columns and a
+  selection of the shown samples.
+* **Projection**: the reference's QP, min ||u||^2 subject to the violated bounds on
+  s^ + L u (P = L L'), has the solution u = L_W' mu on its active set W, so the projected
+  estimate is s^ + P_(:,W) mu with P_WW mu = b_W (the estimate projection of Simon & Chia
+  2002, Simon 2006 section 7.5, with W = P^-1): solved exactly by a small primal-dual
+  active-set loop instead of a fresh osqp problem per scan; osqp remains the fall-back
+  if the loop does not settle.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from tep_casadi.codegen import BufferedFunction, compile_function
+from tep_casadi.disturbances import STEP_H
+from tep_casadi.plant import build
+
+
+@lru_cache(maxsize=1)
+def stage_jacobians(nx: int, nd: int, nu: int, w_of) -> BufferedFunction:
+    """(x, d, u) -> the right-hand side's Jacobian on [x, d] at the four RK4 stage points
+    of one step (``tep_casadi.plant.build``'s rk4, valves at their commands), stacked as
+    a (4 * nx, nx + nd) array."""
+    f = build()
+    x, d, u = ca.SX.sym("x", nx), ca.SX.sym("d", nd), ca.SX.sym("u", nu)
+    w = w_of(d)
+    xd = ca.vertcat(x, d)
+    h = STEP_H
+    jf = ca.Function("ekf_rhs_jac", [x, d, u], [ca.jacobian(f.rhs(x, u, w), xd)])
+    k1 = f.rhs(x, u, w)
+    x2 = x + (0.5 * h) * k1
+    k2 = f.rhs(x2, u, w)
+    x3 = x + (0.5 * h) * k2
+    k3 = f.rhs(x3, u, w)
+    x4 = x + h * k3
+    # each (nx, nx + nd) block transposed, so that the C-ordered buffer holds them row-wise
+    out = ca.horzcat(*[ca.densify(jf(p, d, u)).T for p in (x, x2, x3, x4)])
+    fn = ca.Function("ekf_stage_jacobians", [x, d, u], [out], ["x", "d", "u"], ["jac"])
+    return BufferedFunction(compile_function(fn))
+
+
+def step_jacobian(stages: np.ndarray, nx: int) -> np.ndarray:
+    """One RK4 step's Jacobian (nx, nx + nd) from the stage Jacobians F_i = [A_i, B_i]:
+    dk_1 = F_1, dk_2 = F_2 + h/2 A_2 dk_1, dk_3 = F_3 + h/2 A_3 dk_2, dk_4 = F_4 + h A_4 dk_3."""
+    h = STEP_H
+    f1, f2, f3, f4 = stages[:nx], stages[nx:2 * nx], stages[2 * nx:3 * nx], stages[3 * nx:]
+    dk2 = f2 + (0.5 * h) * (f2[:, :nx] @ f1)
+    dk3 = f3 + (0.5 * h) * (f3[:, :nx] @ dk2)
+    dk4 = f4 + h * (f4[:, :nx] @ dk3)
+    j = (h / 6.0) * (f1 + 2.0 * dk2 + 2.0 * dk3 + dk4)
+    j[:, :nx] += np.eye(nx)
+    return j
+
+
+def top_rows_power(t1: np.ndarray, powers: set[int]) -> dict[int, np.ndarray]:
+    """The top rows T_p of M^p for M = [[X, Y], [0, I]] (T_1 = [X, Y]) at each p in
+    ``powers``: squares T_(2p) = X_p T_p + [0, Y_p], then products of the squares by
+    the binary digits of p (as numpy's matrix_power, on the rows that are not identity)."""
+    nx = t1.shape[0]
+    squares = {1: t1}
+    top = max(powers)
+    q = 1
+    while 2 * q <= top:
+        t = squares[q]
+        t2 = t[:, :nx] @ t
+        t2[:, nx:] += t[:, nx:]
+        squares[2 * q] = t2
+        q *= 2
+    out = {}
+    for p in powers:
+        r = None
+        for bit in sorted(squares):
+            if p & bit:
+                if r is None:
+                    r = squares[bit]
+                else:  # M^a M^b on the top rows: X_a T_b + [0, Y_a]
+                    nr = r[:, :nx] @ squares[bit]
+                    nr[:, nx:] += r[:, nx:]
+                    r = nr
+        out[p] = r
+    return out
+
+
+def times_power(c: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """C M^p for a row block C on [x, d] and T the top rows of M^p (M^p's bottom rows are
+    [0, I])."""
+    nx = t.shape[0]
+    r = c[:, :nx] @ t
+    r[:, nx:] += c[:, nx:]
+    return r
+
+
+def transform_covariance(P: np.ndarray, lin_rows: np.ndarray, lin: np.ndarray, ncols: int,
+                         copy_rows: np.ndarray, copy_src: np.ndarray) -> np.ndarray:
+    """phi P phi' for phi whose rows ``lin_rows`` are ``lin`` on the first ``ncols``
+    columns and whose rows ``copy_rows`` select the entries ``copy_src``."""
+    n = P.shape[0]
+    M = np.empty((n, n))
+    M[lin_rows] = lin @ P[:ncols]
+    M[copy_rows] = P[copy_src]
+    out = np.empty((n, n))
+    out[:, lin_rows] = M[:, :ncols] @ lin.T
+    out[:, copy_rows] = M[:, copy_src]
+    return out
+
+
+def joseph_update(s: np.ndarray, P: np.ndarray, hc: np.ndarray, ncols: int, shown: np.ndarray,
+                  resid: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """filterpy's EKF update with H = [[hc on the first ``ncols`` columns], [selection of
+    ``shown``]] and R = diag(r): the state and the Joseph-form covariance (not yet
+    symmetrized)."""
+    nc = hc.shape[0]
+    m = nc + shown.size
+    hp = np.empty((m, P.shape[0]))  # H P
+    hp[:nc] = hc @ P[:ncols]
+    hp[nc:] = P[shown]
+    pht = np.empty((P.shape[0], m))  # P H'
+    pht[:, :nc] = P[:, :ncols] @ hc.T
+    pht[:, nc:] = P[:, shown]
+    S = np.empty((m, m))  # H P H' + R
+    S[:nc] = hc @ pht[:ncols]
+    S[nc:] = pht[shown]
+    S[np.diag_indices(m)] += r
+    K = pht @ np.linalg.inv(S)
+    x = s + K @ resid
+    Q = P - K @ hp  # (I - KH) P
+    qht = np.empty((P.shape[0], m))  # Q H' - K R
+    qht[:, :nc] = Q[:, :ncols] @ hc.T
+    qht[:, nc:] = Q[:, shown]
+    qht -= K * r
+    Q -= qht @ K.T
+    return x, Q
+
+
+class ProjectionNotSettled(RuntimeError):
+    """The active-set loop did not settle (the caller falls back to osqp)."""
+
+
+def project_exact(s: np.ndarray, P: np.ndarray, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  max_iter: int = 50) -> np.ndarray:
+    """The minimizer of (t - s)' P^-1 (t - s) subject to lo <= t <= hi on ``rows``:
+    t = s + P_(:,W) mu, P_WW mu = b_W on the active set W (b the active bound minus s),
+    mu >= 0 at a lower bound and <= 0 at an upper one, the other rows within their
+    bounds (the KKT conditions). Primal-dual active set: start from the violated side of
+    each row, drop the active row with the most wrong-signed multiplier, add the most
+    violated inactive row, until the KKT conditions hold."""
+    s_r, lo_r, hi_r = s[rows], lo[rows], hi[rows]
+    Prr = P[np.ix_(rows, rows)]
+    side = np.where(s_r < lo_r, -1, np.where(s_r > hi_r, 1, 0))  # -1 lower active, +1 upper, 0 free
+    for _ in range(max_iter):
+        act = np.flatnonzero(side)
+        b = np.where(side[act] < 0, lo_r[act], hi_r[act]) - s_r[act]
+        mu = np.linalg.solve(Prr[np.ix_(act, act)], b) if act.size else np.zeros(0)
+        wrong = side[act] * mu  # > 0 where the sign is wrong (lower: mu < 0; upper: mu > 0)
+        # round-off tolerances, so that a degenerate row (mu ~ 0 on its bound) cannot cycle
+        if act.size and wrong.max() > 1e-13 * np.abs(mu).max():
+            side[act[int(wrong.argmax())]] = 0
+            continue
+        moved = s_r + Prr[:, act] @ mu
+        free = side == 0
+        below = np.where(free, lo_r - moved, -np.inf)
+        above = np.where(free, moved - hi_r, -np.inf)
+        worst = np.maximum(below, above) - 1e-13 * np.maximum(1.0, np.abs(moved))
+        if worst.size and worst.max() > 0:
+            i = int(worst.argmax())
+            side[i] = -1 if below[i] >= above[i] else 1
+            continue
+        return s + P[:, rows[act]] @ mu
+    raise ProjectionNotSettled(f"active set did not settle in {max_iter} iterations")
