@@ -64,6 +64,7 @@ ESTIMATED_DISTURBANCES: tuple[EstimatedDisturbance, ...] = (
     EstimatedDisturbance("walk_kinetics_factor_2", 0.5, 1.5, 0.03, 0.02),
     EstimatedDisturbance("walk_reactor_heat_transfer", -0.5, 1.0, 0.05, 0.02),
 )
+_DISTURBANCE_NAMES = tuple(spec.signal for spec in ESTIMATED_DISTURBANCES)
 NX = len(tags.STATES)
 ND = len(ESTIMATED_DISTURBANCES)
 NA = len(tags.ANALYZED)
@@ -288,7 +289,7 @@ class ReferenceEKF:
         s = self.filter.x
         return Estimate(
             time_h=self.step * STEP_H, x=s[SLICE_X].copy(),
-            disturbances={spec.signal: float(s[NX + i]) for i, spec in enumerate(ESTIMATED_DISTURBANCES)},
+            disturbances=dict(zip(_DISTURBANCE_NAMES, s[SLICE_D].tolist())),
             pending_sample=s[SLICE_PENDING].copy(), shown_sample=s[SLICE_SHOWN].copy(),
             std=np.sqrt(np.clip(np.diag(self.filter.P), 0.0, None)), projected=self.projected,
         )
@@ -320,7 +321,7 @@ class PlantEKF(ReferenceEKF):
         s_new[SLICE_X] = traj[-1]
         q = self._q.copy()
         if not sampled:
-            P_new = C.transform_covariance(P, _X_ROWS, powers[STEPS_PER_SCAN], NX + ND, _COPY_ROWS, _COPY_ROWS)
+            P_new = C.transform_covariance_plain(P, powers[STEPS_PER_SCAN])
         else:
             lin, lin_rows, src = [powers[STEPS_PER_SCAN]], [_X_ROWS], np.arange(N)
             for offset, group in sampled:
@@ -335,7 +336,7 @@ class PlantEKF(ReferenceEKF):
             lin_rows = np.concatenate(lin_rows)
             copy = np.setdiff1d(_COPY_ROWS, lin_rows)
             P_new = C.transform_covariance(P, lin_rows, np.vstack(lin), NX + ND, copy, src[copy])
-        P_new.flat[:: N + 1] += q
+        P_new.reshape(-1)[:: N + 1] += q  # the diagonal, as a view
         self.filter.x = s_new
         self.filter.P = P_new
         self.step += STEPS_PER_SCAN
@@ -361,12 +362,14 @@ class PlantEKF(ReferenceEKF):
         self.projected = bool(violated.any())
         if not self.projected:
             return
-        P = self.filter.P.copy()
-        P.flat[:: N + 1] += 1e-12 * max(np.trace(P) / N, 1e-30)
+        P = self.filter.P
+        eps = 1e-12 * max(np.trace(P) / N, 1e-30)  # the reference's Cholesky regularization
         rows = np.flatnonzero(violated)
         for _ in range(6):
+            Pc = P[:, rows]  # columns of P + eps I
+            Pc[rows, np.arange(rows.size)] += eps
             try:
-                candidate = C.project_exact(s, P, rows, self._lo, self._hi)
+                candidate = C.project_exact(s, Pc, rows, self._lo, self._hi)
             except C.ProjectionNotSettled:
                 self._project_osqp()
                 return
@@ -393,10 +396,10 @@ def filter_record(ekf: ReferenceEKF, steps: np.ndarray, y: np.ndarray, xmv: np.n
     on line."""
     out = []
     first = int(steps[0]) - 1  # the record starts with the output of the step after ``first``
+    offsets = np.arange(1, STEPS_PER_SCAN + 1)
     for i in range(steps.size // STEPS_PER_SCAN):
         start = first + i * STEPS_PER_SCAN
         rows = slice(i * STEPS_PER_SCAN, (i + 1) * STEPS_PER_SCAN)
-        offsets = np.arange(1, STEPS_PER_SCAN + 1)
         gas = offsets[gas_due[start + offsets]]
         prod = offsets[product_due[start + offsets]]
         ekf.predict(xmv[rows][0], int(gas[0]) if gas.size else None, int(prod[0]) if prod.size else None)

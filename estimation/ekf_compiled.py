@@ -35,6 +35,8 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _dpotrf
+from scipy.linalg.lapack import dtrtri as _dtrtri
 
 from tep_casadi.codegen import BufferedFunction, compile_function
 from tep_casadi.disturbances import STEP_H
@@ -66,14 +68,27 @@ def stage_jacobians(nx: int, nd: int, nu: int, w_of) -> BufferedFunction:
 
 def step_jacobian(stages: np.ndarray, nx: int) -> np.ndarray:
     """One RK4 step's Jacobian (nx, nx + nd) from the stage Jacobians F_i = [A_i, B_i]:
-    dk_1 = F_1, dk_2 = F_2 + h/2 A_2 dk_1, dk_3 = F_3 + h/2 A_3 dk_2, dk_4 = F_4 + h A_4 dk_3."""
+    dk_1 = F_1, dk_2 = F_2 + h/2 A_2 dk_1, dk_3 = F_3 + h/2 A_3 dk_2, dk_4 = F_4 + h A_4 dk_3,
+    J1 = [I 0] + h/6 (dk_1 + 2 dk_2 + 2 dk_3 + dk_4) (in place: the products are BLAS's,
+    the rest is a few microseconds of temporaries)."""
     h = STEP_H
     f1, f2, f3, f4 = stages[:nx], stages[nx:2 * nx], stages[2 * nx:3 * nx], stages[3 * nx:]
-    dk2 = f2 + (0.5 * h) * (f2[:, :nx] @ f1)
-    dk3 = f3 + (0.5 * h) * (f3[:, :nx] @ dk2)
-    dk4 = f4 + h * (f4[:, :nx] @ dk3)
-    j = (h / 6.0) * (f1 + 2.0 * dk2 + 2.0 * dk3 + dk4)
-    j[:, :nx] += np.eye(nx)
+    dk2 = f2[:, :nx] @ f1
+    dk2 *= 0.5 * h
+    dk2 += f2
+    dk3 = f3[:, :nx] @ dk2
+    dk3 *= 0.5 * h
+    dk3 += f3
+    dk4 = f4[:, :nx] @ dk3
+    dk4 *= h
+    dk4 += f4
+    j = dk2
+    j += dk3
+    j *= 2.0
+    j += f1
+    j += dk4
+    j *= h / 6.0
+    j.reshape(-1)[:: j.shape[1] + 1] += 1.0
     return j
 
 
@@ -117,15 +132,32 @@ def times_power(c: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def transform_covariance(P: np.ndarray, lin_rows: np.ndarray, lin: np.ndarray, ncols: int,
                          copy_rows: np.ndarray, copy_src: np.ndarray) -> np.ndarray:
-    """phi P phi' for phi whose rows ``lin_rows`` are ``lin`` on the first ``ncols``
-    columns and whose rows ``copy_rows`` select the entries ``copy_src``."""
+    """phi P phi' for a symmetric P and phi whose rows ``lin_rows`` are ``lin`` on the
+    first ``ncols`` columns and whose rows ``copy_rows`` select the entries ``copy_src``:
+    with G = lin P[:ncols], the blocks are G[:, :ncols] lin' (linear-linear), G[:, src]
+    (linear-copy, and its transpose) and P[src, src] (copy-copy)."""
     n = P.shape[0]
-    M = np.empty((n, n))
-    M[lin_rows] = lin @ P[:ncols]
-    M[copy_rows] = P[copy_src]
+    G = lin @ P[:ncols]
     out = np.empty((n, n))
-    out[:, lin_rows] = M[:, :ncols] @ lin.T
-    out[:, copy_rows] = M[:, copy_src]
+    out[np.ix_(lin_rows, lin_rows)] = G[:, :ncols] @ lin.T
+    cross = G[:, copy_src]
+    out[np.ix_(lin_rows, copy_rows)] = cross
+    out[np.ix_(copy_rows, lin_rows)] = cross.T
+    out[np.ix_(copy_rows, copy_rows)] = P[np.ix_(copy_src, copy_src)]
+    return out
+
+
+def transform_covariance_plain(P: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """phi P phi' for a symmetric P and phi = [[A, 0], [0, I]] with A on the first
+    A.shape[1] columns and rows 0..A.shape[0]-1 (a scan without analyzer samples; the
+    rows between A.shape[0] and A.shape[1] are identity)."""
+    r, c = A.shape
+    G = A @ P[:c]
+    out = np.empty_like(P)
+    out[:r, :r] = G[:, :c] @ A.T
+    out[:r, r:] = G[:, r:]
+    out[r:, :r] = G[:, r:].T
+    out[r:, r:] = P[r:, r:]
     return out
 
 
@@ -133,27 +165,32 @@ def joseph_update(s: np.ndarray, P: np.ndarray, hc: np.ndarray, ncols: int, show
                   resid: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """filterpy's EKF update with H = [[hc on the first ``ncols`` columns], [selection of
     ``shown``]] and R = diag(r): the state and the Joseph-form covariance (not yet
-    symmetrized)."""
+    symmetrized). P is taken as symmetric (P H' = (H P)'; the predicted P is symmetric to
+    round-off), and K' = S^-1 (H P) from S's Cholesky factor and its triangular inverse
+    (LAPACK dpotrf, dtrtri) instead of filterpy's explicit inverse: the same K to
+    round-off, in a third of the time of numpy's inv and a solve at this size."""
     nc = hc.shape[0]
     m = nc + shown.size
     hp = np.empty((m, P.shape[0]))  # H P
-    hp[:nc] = hc @ P[:ncols]
+    np.matmul(hc, P[:ncols], out=hp[:nc])
     hp[nc:] = P[shown]
-    pht = np.empty((P.shape[0], m))  # P H'
-    pht[:, :nc] = P[:, :ncols] @ hc.T
-    pht[:, nc:] = P[:, shown]
     S = np.empty((m, m))  # H P H' + R
-    S[:nc] = hc @ pht[:ncols]
-    S[nc:] = pht[shown]
-    S[np.diag_indices(m)] += r
-    K = pht @ np.linalg.inv(S)
-    x = s + K @ resid
-    Q = P - K @ hp  # (I - KH) P
+    np.matmul(hp[:, :ncols], hc.T, out=S[:, :nc])
+    S[:, nc:] = hp[:, shown]
+    S.reshape(-1)[:: m + 1] += r
+    c, info = _dpotrf(S, lower=1)
+    if info == 0:
+        c, info = _dtrtri(c, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"innovation covariance not positive definite (LAPACK info {info})")
+    kt = c.T @ (c @ hp)  # K' = S^-1 H P, S^-1 = L^-T L^-1
+    x = s + resid @ kt
+    Q = P - kt.T @ hp  # (I - KH) P
     qht = np.empty((P.shape[0], m))  # Q H' - K R
-    qht[:, :nc] = Q[:, :ncols] @ hc.T
+    np.matmul(Q[:, :ncols], hc.T, out=qht[:, :nc])
     qht[:, nc:] = Q[:, shown]
-    qht -= K * r
-    Q -= qht @ K.T
+    qht -= kt.T * r
+    Q -= qht @ kt
     return x, Q
 
 
@@ -161,34 +198,35 @@ class ProjectionNotSettled(RuntimeError):
     """The active-set loop did not settle (the caller falls back to osqp)."""
 
 
-def project_exact(s: np.ndarray, P: np.ndarray, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+def project_exact(s: np.ndarray, Pc: np.ndarray, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                   max_iter: int = 50) -> np.ndarray:
-    """The minimizer of (t - s)' P^-1 (t - s) subject to lo <= t <= hi on ``rows``:
-    t = s + P_(:,W) mu, P_WW mu = b_W on the active set W (b the active bound minus s),
-    mu >= 0 at a lower bound and <= 0 at an upper one, the other rows within their
-    bounds (the KKT conditions). Primal-dual active set: start from the violated side of
-    each row, drop the active row with the most wrong-signed multiplier, add the most
-    violated inactive row, until the KKT conditions hold."""
+    """The minimizer of (t - s)' P^-1 (t - s) subject to lo <= t <= hi on ``rows``, given
+    the columns Pc = P[:, rows]: t = s + P_(:,W) mu, P_WW mu = b_W on the active set W
+    (b the active bound minus s), mu >= 0 at a lower bound and <= 0 at an upper one, the
+    other rows within their bounds (the KKT conditions). Primal-dual active set: start
+    from the violated side of each row, free the active row with the most wrong-signed
+    multiplier, or activate the most violated free row, until the KKT conditions hold."""
     s_r, lo_r, hi_r = s[rows], lo[rows], hi[rows]
-    Prr = P[np.ix_(rows, rows)]
+    Prr = Pc[rows]
     side = np.where(s_r < lo_r, -1, np.where(s_r > hi_r, 1, 0))  # -1 lower active, +1 upper, 0 free
     for _ in range(max_iter):
         act = np.flatnonzero(side)
         b = np.where(side[act] < 0, lo_r[act], hi_r[act]) - s_r[act]
-        mu = np.linalg.solve(Prr[np.ix_(act, act)], b) if act.size else np.zeros(0)
+        mu = np.linalg.solve(Prr[np.ix_(act, act)], b) if act.size > 1 else b / Prr[act, act]
         wrong = side[act] * mu  # > 0 where the sign is wrong (lower: mu < 0; upper: mu > 0)
         # round-off tolerances, so that a degenerate row (mu ~ 0 on its bound) cannot cycle
         if act.size and wrong.max() > 1e-13 * np.abs(mu).max():
             side[act[int(wrong.argmax())]] = 0
             continue
-        moved = s_r + Prr[:, act] @ mu
-        free = side == 0
-        below = np.where(free, lo_r - moved, -np.inf)
-        above = np.where(free, moved - hi_r, -np.inf)
-        worst = np.maximum(below, above) - 1e-13 * np.maximum(1.0, np.abs(moved))
-        if worst.size and worst.max() > 0:
-            i = int(worst.argmax())
-            side[i] = -1 if below[i] >= above[i] else 1
-            continue
-        return s + P[:, rows[act]] @ mu
+        if act.size < rows.size:
+            moved = s_r + Prr[:, act] @ mu
+            free = side == 0
+            below = np.where(free, lo_r - moved, -np.inf)
+            above = np.where(free, moved - hi_r, -np.inf)
+            worst = np.maximum(below, above) - 1e-13 * np.maximum(1.0, np.abs(moved))
+            if worst.max() > 0:
+                i = int(worst.argmax())
+                side[i] = -1 if below[i] >= above[i] else 1
+                continue
+        return s + Pc[:, act] @ mu
     raise ProjectionNotSettled(f"active set did not settle in {max_iter} iterations")
