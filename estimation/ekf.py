@@ -15,7 +15,11 @@ the 22 continuous XMEAS and any new analyzer values. Jacobians are exact (CasADi
 step and for the outputs; the scan's transition Jacobian is the one-step Jacobian at the
 scan start raised to the 20th power (the state moves little in 36 s). The update is
 filterpy's Joseph form. An estimate outside the physical domain is projected back with a
-small QP (osqp) in the metric of the inverse covariance.
+small QP in the metric of the inverse covariance.
+
+``ReferenceEKF`` computes this with the generic algebra (filterpy, dense 97 x 97
+products, osqp); ``PlantEKF``, the one callers use, computes the same filter with its
+structure (``estimation.ekf_compiled``) and is tested against it.
 """
 
 from __future__ import annotations
