@@ -35,7 +35,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from tep_casadi import constants as k
 from tep_casadi import tags
-from tep_casadi.codegen import BufferedFunction, compile_function
+from tep_casadi.codegen import BufferedFunction, cached_function
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.plant import build
 
@@ -93,22 +93,49 @@ def _w_of(d):
     return ca.vertcat(*w)
 
 
-@lru_cache(maxsize=1)
-def _functions() -> tuple[BufferedFunction, BufferedFunction, BufferedFunction]:
+def _symbols():
     f = build()
     x = ca.SX.sym("x", NX)
     d = ca.SX.sym("d", ND)
     u = ca.SX.sym("u", len(tags.XMV))
-    w = _w_of(d)
+    return f, x, d, u, _w_of(d)
+
+
+def _step_jacobian_function() -> ca.Function:
+    f, x, d, u, w = _symbols()
     x1 = f.rk4(x, u, w, w, w)
-    xd = ca.vertcat(x, d)
-    step_jac = ca.Function("ekf_step_jac", [x, d, u], [ca.densify(ca.jacobian(x1, xd))], ["x", "d", "u"], ["jac"])
+    return ca.Function("ekf_step_jac", [x, d, u], [ca.densify(ca.jacobian(x1, ca.vertcat(x, d)))],
+                       ["x", "d", "u"], ["jac"])
+
+
+def _outputs_function() -> ca.Function:
+    f, x, d, u, w = _symbols()
     y, _ = f.outputs(x, w)
-    out = ca.Function("ekf_outputs", [x, d], [ca.densify(y), ca.densify(ca.jacobian(y, xd))], ["x", "d"], ["y", "jac"])
-    step = ca.Function("ekf_step", [x, d, u], [ca.densify(x1)], ["x", "d", "u"], ["x_next"])
-    scan = step.mapaccum("ekf_scan", STEPS_PER_SCAN, 1)
-    return (BufferedFunction(compile_function(step_jac)), BufferedFunction(compile_function(out)),
-            BufferedFunction(compile_function(scan)))
+    return ca.Function("ekf_outputs", [x, d], [ca.densify(y), ca.densify(ca.jacobian(y, ca.vertcat(x, d)))],
+                       ["x", "d"], ["y", "jac"])
+
+
+def _scan_function() -> ca.Function:
+    f, x, d, u, w = _symbols()
+    step = ca.Function("ekf_step", [x, d, u], [ca.densify(f.rk4(x, u, w, w, w))], ["x", "d", "u"], ["x_next"])
+    return step.mapaccum("ekf_scan", STEPS_PER_SCAN, 1)
+
+
+# Found by the model's source key on a warm cache (no symbolic build); the reference's
+# one-step Jacobian (a 3.6-MB library) only when the reference filter steps.
+@lru_cache(maxsize=1)
+def _step_jacobian() -> BufferedFunction:
+    return BufferedFunction(cached_function("ekf_step_jac", _step_jacobian_function, sources=(__file__,)))
+
+
+@lru_cache(maxsize=1)
+def _outputs() -> BufferedFunction:
+    return BufferedFunction(cached_function("ekf_outputs", _outputs_function, sources=(__file__,)))
+
+
+@lru_cache(maxsize=1)
+def _scan() -> BufferedFunction:
+    return BufferedFunction(cached_function("ekf_scan", _scan_function, sources=(__file__,)))
 
 
 def _bounds() -> tuple[np.ndarray, np.ndarray]:
@@ -169,7 +196,7 @@ class ReferenceEKF:
 
     def __init__(self, x0: np.ndarray | None = None, x0_rel_std: float = 0.02,
                  state_noise_rel_per_sqrt_h: float = 1e-3) -> None:
-        self._jac, self._out, self._scan = _functions()
+        self._out, self._scan = _outputs(), _scan()
         x0 = np.array(k.INITIAL_STATE if x0 is None else x0, float)
         d0 = np.array([tags.DISTURBANCE_SIGNALS[s.signal].base_value for s in ESTIMATED_DISTURBANCES])
         y0 = self._out(x0, d0)[0][0]
@@ -192,7 +219,7 @@ class ReferenceEKF:
         step offset j (1..20) of the scan moves pending -> shown and resamples pending."""
         s, P = self.filter.x, self.filter.P
         x, d = s[SLICE_X], s[SLICE_D]
-        j1 = self._jac(x, d, xmv)[0].T  # (50, 59) one-step Jacobian, [x, d] columns
+        j1 = _step_jacobian()(x, d, xmv)[0].T  # (50, 59) one-step Jacobian, [x, d] columns
         m = np.eye(NX + ND)
         m[:NX, :] = j1
         powers = {0: np.eye(NX + ND), 1: m}

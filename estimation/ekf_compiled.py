@@ -32,15 +32,19 @@ as ``estimation.ekf.ReferenceEKF`` (filterpy), computed with its structure.
 from __future__ import annotations
 
 from functools import lru_cache
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.linalg.lapack import dtrtri as _dtrtri
 
-from tep_casadi.codegen import BufferedFunction, compile_function
+from tep_casadi.codegen import BufferedFunction, cached_function
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.plant import build
+
+
+_EKF_SOURCE = Path(__file__).with_name("ekf.py")  # w_of, the augmented disturbances, is defined there
 
 
 @lru_cache(maxsize=1)
@@ -48,6 +52,11 @@ def stage_jacobians(nx: int, nd: int, nu: int, w_of) -> BufferedFunction:
     """(x, d, u) -> the right-hand side's Jacobian on [x, d] at the four RK4 stage points
     of one step (``tep_casadi.plant.build``'s rk4, valves at their commands), stacked as
     a (4 * nx, nx + nd) array."""
+    return BufferedFunction(cached_function("ekf_stage_jacobians", lambda: _stage_jacobians(nx, nd, nu, w_of),
+                                            args=(nx, nd, nu), sources=(__file__, _EKF_SOURCE)))
+
+
+def _stage_jacobians(nx: int, nd: int, nu: int, w_of) -> ca.Function:
     f = build()
     x, d, u = ca.SX.sym("x", nx), ca.SX.sym("d", nd), ca.SX.sym("u", nu)
     w = w_of(d)
@@ -62,8 +71,7 @@ def stage_jacobians(nx: int, nd: int, nu: int, w_of) -> BufferedFunction:
     x4 = x + h * k3
     # each (nx, nx + nd) block transposed, so that the C-ordered buffer holds them row-wise
     out = ca.horzcat(*[ca.densify(jf(p, d, u)).T for p in (x, x2, x3, x4)])
-    fn = ca.Function("ekf_stage_jacobians", [x, d, u], [out], ["x", "d", "u"], ["jac"])
-    return BufferedFunction(compile_function(fn))
+    return ca.Function("ekf_stage_jacobians", [x, d, u], [out], ["x", "d", "u"], ["jac"])
 
 
 def step_jacobian(stages: np.ndarray, nx: int) -> np.ndarray:

@@ -75,7 +75,7 @@ def test_step_jacobian_equals_casadi_jacobian_of_the_step():
     ekf = E.PlantEKF()
     x, d = ekf.filter.x[E.SLICE_X], ekf.filter.x[E.SLICE_D]
     u = np.linspace(20.0, 60.0, 12)
-    j_ref = ekf._jac(x, d, u)[0].T.copy()
+    j_ref = E._step_jacobian()(x, d, u)[0].T.copy()
     j = C.step_jacobian(ekf._stages(x, d, u)[0], E.NX)
     assert np.abs(j - j_ref).max() <= 1e-12 * np.abs(j_ref).max()
 
