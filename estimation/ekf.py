@@ -29,9 +29,6 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
-import osqp
-import scipy.sparse as sp
-from filterpy.kalman import ExtendedKalmanFilter
 
 from tep_casadi import constants as k
 from tep_casadi import tags
@@ -188,11 +185,28 @@ class Estimate:
         return w
 
 
+@dataclass
+class FilterState:
+    """The filter's estimate and covariance (filterpy's attribute names), for the
+    structured filter, which needs nothing else of filterpy's object."""
+
+    x: np.ndarray
+    P: np.ndarray
+
+
 class ReferenceEKF:
     """EKF over the augmented state, one step per regulatory scan: the generic algebra
     (dense 97 x 97 products, filterpy's update, a fresh osqp problem per projection).
     ``PlantEKF`` is the same filter computed with its structure; this one is kept as the
     reference it is tested against."""
+
+    @staticmethod
+    def _new_filter():
+        """filterpy's filter, the reference implementation (loaded only when it is used:
+        importing it takes about half a second of scipy.stats)."""
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        return ExtendedKalmanFilter(dim_x=N, dim_z=len(_CONT))
 
     def __init__(self, x0: np.ndarray | None = None, x0_rel_std: float = 0.02,
                  state_noise_rel_per_sqrt_h: float = 1e-3) -> None:
@@ -204,7 +218,7 @@ class ReferenceEKF:
         std0 = np.concatenate([
             _initial_state_std(x0, x0_rel_std), [s.initial_std for s in ESTIMATED_DISTURBANCES],
             np.sqrt(_NOISE_VAR[_ANALYZED]) * 3, np.sqrt(_NOISE_VAR[_ANALYZED]) * 3])
-        self.filter = ExtendedKalmanFilter(dim_x=N, dim_z=len(_CONT))
+        self.filter = self._new_filter()
         self.filter.x = s0.copy()
         self.filter.P = np.diag(std0**2)
         self._q_x = (np.maximum(np.abs(x0), 1e-2) * state_noise_rel_per_sqrt_h) ** 2 * SCAN_H
@@ -300,6 +314,9 @@ class ReferenceEKF:
             # backend on each new problem (8 % of an EKF-started episode, docs/estimation.md),
             # and a machine with osqp's MKL or CUDA algebra installed would pick it and
             # estimate differently
+            import osqp  # the reference's projection (and the exact one's fallback): loaded when used
+            import scipy.sparse as sp
+
             qp = osqp.OSQP(algebra="builtin")
             qp.setup(P=sp.eye(N, format="csc"), q=np.zeros(N), A=sp.csc_matrix(L[rows]), l=lo, u=hi,
                      verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000)
@@ -331,6 +348,10 @@ class PlantEKF(ReferenceEKF):
     the one-step Jacobian from compiled stage Jacobians, the transition and the update on
     the rows and columns that are not identity, the projection solved exactly on its
     active set. Estimates equal the reference's to round-off (tests/test_ekf_compiled.py)."""
+
+    @staticmethod
+    def _new_filter() -> FilterState:
+        return FilterState(np.zeros(N), np.eye(N))
 
     def __init__(self, x0: np.ndarray | None = None, x0_rel_std: float = 0.02,
                  state_noise_rel_per_sqrt_h: float = 1e-3) -> None:
