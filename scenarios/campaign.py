@@ -353,9 +353,16 @@ def _die_with(parent_pid: int) -> None:
     threading.Thread(target=watch, name="campaign-watchdog", daemon=True).start()
 
 
-def worker_pool(workers: int) -> ProcessPoolExecutor:
-    """A process pool whose workers die with this process."""
-    return ProcessPoolExecutor(max_workers=workers, initializer=_die_with, initargs=(os.getpid(),))
+def worker_pool(workers: int, setup: Callable[[], None] | None = None) -> ProcessPoolExecutor:
+    """A process pool whose workers die with this process; ``setup`` (top level, so that
+    it pickles) then prepares each worker, e.g. the report's Agg and one BLAS thread."""
+    return ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(os.getpid(), setup))
+
+
+def _init_worker(parent_pid: int, setup: Callable[[], None] | None) -> None:
+    _die_with(parent_pid)
+    if setup is not None:
+        setup()
 
 
 WALL_TIMES = "wall_times.json"  # seconds per episode: wall time is kept out of episodes.jsonl

@@ -127,7 +127,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     if args.replicates < 1:
         raise plant_cli.BadInput(f"argument --replicates: {args.replicates} must be at least 1")
-    report = build_report([Path(d) for d in args.dirs], Path(args.out), replicates=args.replicates)
+    if args.workers < 1:
+        raise plant_cli.BadInput(f"argument --workers: {args.workers} must be at least 1")
+    report = build_report([Path(d) for d in args.dirs], Path(args.out), replicates=args.replicates,
+                          workers=args.workers, cache=not args.no_cache)
+    f = report.figures
+    print(f"figures: {f.drawn} drawn, {f.cached} from the cache" + (f" ({f.damaged} damaged entries redrawn)"
+                                                                       if f.damaged else ""), file=sys.stderr)
     print(f"report written to {report.path}: open {report.index}")
     print((report.path / "tables" / "headline.md").read_text(), end="")
     return 0
@@ -245,6 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("dirs", nargs="+", help="campaign directories of one suite")
     report.add_argument("--out", required=True, help="report directory (a previous report there is replaced)")
     report.add_argument("--replicates", type=int, default=2000, help="cluster-bootstrap replicates per contrast")
+    report.add_argument("--workers", type=int, default=2, help="processes drawing the figures (default: 2)")
+    report.add_argument("--no-cache", action="store_true",
+                        help="draw every figure, neither reading nor filling the figure cache")
     report.set_defaults(func=_cmd_report)
     study = sub.add_parser("study", help="studies over recorded campaigns")
     kinds = study.add_subparsers(dest="study", required=True)

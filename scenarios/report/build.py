@@ -13,10 +13,10 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from scenarios.report.figures import comparison_figure
+from scenarios.report.draw import DrawStats, FigureJob, draw_figures, figure_cache_dir
 from scenarios.report.load import Campaign, EpisodeRun, load_all
 from scenarios.report.tables import build_tables, tables_html, write_built
-from scenarios.report.viewer import write_viewer
+from scenarios.report.viewer import viewer_page
 from scenarios.configs import configurations
 from scenarios.model import CampaignError
 from tep_casadi.files import atomic_write
@@ -31,6 +31,7 @@ class Report:
     index: Path
     tables: tuple[Path, ...]
     comparison: tuple[Path, ...]
+    figures: DrawStats  # how many figures were drawn and how many came from the cache
 
 
 def _comparison_pair(campaigns: list[Campaign]) -> tuple[EpisodeRun, EpisodeRun] | None:
@@ -73,22 +74,32 @@ def _swap(stage: Path, out: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def build_report(dirs: list[Path], out: Path, replicates: int = 2000) -> Report:
+def build_report(dirs: list[Path], out: Path, replicates: int = 2000, workers: int = 2,
+                 cache: Path | None | bool = True) -> Report:
+    """The report of ``dirs`` into ``out``. Figures are drawn on ``workers`` processes;
+    ``cache`` is the figure cache's folder (True: the user's, ``draw.figure_cache_dir``;
+    None or False: draw every figure and keep none)."""
+    if workers < 1:
+        raise CampaignError(f"--workers must be at least 1, not {workers}")
     campaigns = load_all([Path(d) for d in dirs])  # refuses empty, foreign, mixed suites
     out = Path(out)
+    cache_root = figure_cache_dir() if cache is True else (Path(cache) if cache else None)
     stage = _stage(out)
     try:
         built = build_tables(campaigns, replicates)  # once: the contrasts re-read every campaign
         tables = write_built(built, stage / "tables")
-        index = write_viewer(campaigns, stage, tables_html(built))
+        page, jobs = viewer_page(campaigns, stage, tables_html(built))
         comparison: list[Path] = []
         pair = _comparison_pair(campaigns)
         if pair is not None:
             a, b = pair
             name = f"comparison_{a.result.config}_vs_{b.result.config}_{a.key}"
-            comparison = comparison_figure(a, b, stage / "figures" / name,
-                                           f"{a.result.scenario} seed {a.result.seed}: {a.result.config} (a) "
-                                           f"and {b.result.config} (b)")
+            jobs.append(FigureJob("comparison", (a, b), f"{a.result.scenario} seed {a.result.seed}: "
+                                  f"{a.result.config} (a) and {b.result.config} (b)", f"figures/{name}"))
+            comparison = [stage / "figures" / f"{name}.{fmt}" for fmt in ("png", "svg")]
+        stats = draw_figures(jobs, stage, workers=workers, cache=cache_root)
+        index = stage / "index.html"
+        atomic_write(index, page)
         atomic_write(stage / MARKER, json.dumps({
             "campaigns": [{"path": str(c.path), "config": c.config, "suite": c.manifest.suite,
                            "suite_sha256": c.manifest.suite_sha256, "episodes": len(c.episodes)} for c in campaigns],
@@ -98,4 +109,5 @@ def build_report(dirs: list[Path], out: Path, replicates: int = 2000) -> Report:
         raise
     _swap(stage, out)
     rebase = lambda p: out / p.relative_to(stage)  # noqa: E731
-    return Report(out, rebase(index), tuple(rebase(p) for p in tables.values()), tuple(rebase(p) for p in comparison))
+    return Report(out, rebase(index), tuple(rebase(p) for p in tables.values()), tuple(rebase(p) for p in comparison),
+                  stats)

@@ -172,23 +172,41 @@ def _new_figure(width_in: float, height_in: float) -> Figure:
     return fig
 
 
-def _save(fig: Figure, out_stem: Path) -> list[Path]:
+FORMATS = ("png", "svg")  # the order of the bytes ``render`` returns and of the paths written
+
+
+def render(fig: Figure) -> dict[str, bytes]:
+    """The figure as PNG and SVG bytes. Neither embeds a date or a path (the SVG's ids are
+    salted by a constant), so the same figure drawn in any process gives the same bytes,
+    which is what lets a figure be drawn in a worker and served from the cache."""
+    out = {}
+    for fmt, extra in (("png", {"dpi": PNG_DPI}), ("svg", {"metadata": {"Date": None}})):
+        buf = io.BytesIO()
+        with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "tep-asm"}):
+            fig.savefig(buf, format=fmt, **extra)
+        out[fmt] = buf.getvalue()
+    return out
+
+
+def write_rendered(parts: dict[str, bytes], out_stem: Path) -> list[Path]:
     """PNG and SVG beside each other, each written to a temporary name and renamed."""
     out_stem = Path(out_stem)
     out_stem.parent.mkdir(parents=True, exist_ok=True)
     written = []
-    for fmt, extra in (("png", {"dpi": PNG_DPI}), ("svg", {"metadata": {"Date": None}})):
+    for fmt in FORMATS:
         target = out_stem.with_name(f"{out_stem.name}.{fmt}")
-        buf = io.BytesIO()
-        with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "tep-asm"}):
-            fig.savefig(buf, format=fmt, **extra)
-        atomic_write(target, buf.getvalue())
+        atomic_write(target, parts[fmt])
         written.append(target)
     return written
 
 
 def episode_figure(run: EpisodeRun, out_stem: Path, title: str | None = None) -> list[Path]:
     """Six panels of one episode against time, actions numbered, limits and trip drawn."""
+    return write_rendered(draw_episode(run, title), out_stem)
+
+
+def draw_episode(run: EpisodeRun, title: str | None = None) -> dict[str, bytes]:
+    """``episode_figure``'s PNG and SVG bytes."""
     traj = _trajectory(run)
     fig = _new_figure(8.5, 13.0)
     axes = list(fig.subplots(len(EPISODE_PANELS), 1, sharex=True))
@@ -204,13 +222,20 @@ def episode_figure(run: EpisodeRun, out_stem: Path, title: str | None = None) ->
     axes[-1].set_xlabel("time [h]")
     axes[-1].set_xlim(0.0, _padded_end_h(max(float(traj.time_h[-1]), run.result.hours_simulated)))
     _action_box(fig, actions)
-    return _save(fig, out_stem)
+    return render(fig)
 
 
 def overlay_figure(runs: list[EpisodeRun], out_stem: Path, title: str) -> list[Path]:
     """One scenario and seed under several configurations, one colour each (Figure 3)."""
     if not runs:
-        raise CampaignError(f"no episode to overlay for {out_stem.name}")
+        raise CampaignError(f"no episode to overlay for {Path(out_stem).name}")
+    return write_rendered(draw_overlay(runs, title), out_stem)
+
+
+def draw_overlay(runs: list[EpisodeRun], title: str) -> dict[str, bytes]:
+    """``overlay_figure``'s PNG and SVG bytes."""
+    if not runs:
+        raise CampaignError(f"no episode to overlay for {title}")
     fig = _new_figure(8.5, 8.0)
     axes = list(fig.subplots(len(OVERLAY_PANELS), 1, sharex=True))
     colors = matplotlib.colormaps["tab10"].colors
@@ -237,11 +262,16 @@ def overlay_figure(runs: list[EpisodeRun], out_stem: Path, title: str) -> list[P
     axes[-1].set_xlim(0.0, _padded_end_h(end_h))
     supervised = [r.result.config for r in runs if r.accepted_actions()]
     _action_box(fig, actions, title=f"accepted actions ({', '.join(supervised)})")
-    return _save(fig, out_stem)
+    return render(fig)
 
 
 def comparison_figure(a: EpisodeRun, b: EpisodeRun, out_stem: Path, title: str) -> list[Path]:
     """Two configurations side by side, pressure over stripper level, each on its own time axis (Figure 4)."""
+    return write_rendered(draw_comparison(a, b, title), out_stem)
+
+
+def draw_comparison(a: EpisodeRun, b: EpisodeRun, title: str) -> dict[str, bytes]:
+    """``comparison_figure``'s PNG and SVG bytes."""
     fig = _new_figure(11.0, 6.5)
     grid = fig.subplots(len(COMPARISON_PANELS), 2, sharex="col", squeeze=False)
     actions: list[str] = []
@@ -263,4 +293,4 @@ def comparison_figure(a: EpisodeRun, b: EpisodeRun, out_stem: Path, title: str) 
         axes[-1].set_xlim(0.0, _padded_end_h(float(traj.time_h[-1])))
     _heading(fig, title, _style_legend())
     _action_box(fig, actions)
-    return _save(fig, out_stem)
+    return render(fig)

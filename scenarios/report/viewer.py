@@ -16,7 +16,8 @@ from html import escape
 from pathlib import Path
 from urllib.parse import quote
 
-from scenarios.report.figures import action_label, episode_figure, overlay_figure
+from scenarios.report.draw import FigureJob, draw_figures
+from scenarios.report.figures import action_label
 from scenarios.report.load import Attempt, Campaign, EpisodeRun, Invocation
 from scenarios.model import CampaignError
 from tep_casadi.files import atomic_write
@@ -200,6 +201,18 @@ def write_viewer(campaigns: list[Campaign], out_dir: Path, tables_html: str = ""
     """Draw every episode (and, over several campaigns, every scenario and seed overlaid) and
     write ``out_dir/index.html`` linking them; returns the page's path. ``tables_html`` is
     the caller's own markup (the rendered tables) and goes in as it is."""
+    page, jobs = viewer_page(campaigns, out_dir, tables_html, figure_dir_name)
+    draw_figures(jobs, out_dir)
+    index = Path(out_dir) / "index.html"
+    atomic_write(index, page)
+    return index
+
+
+def viewer_page(campaigns: list[Campaign], out_dir: Path, tables_html: str = "",
+                figure_dir_name: str = "figures") -> tuple[str, list[FigureJob]]:
+    """The page's HTML and the figures it links (to draw with ``draw_figures`` into
+    ``out_dir``): the page needs only the figures' names, so that they can be drawn in
+    parallel or served from the cache."""
     if not campaigns:
         raise CampaignError("no campaign to view")
     _check_configs(campaigns)
@@ -208,7 +221,12 @@ def write_viewer(campaigns: list[Campaign], out_dir: Path, tables_html: str = ""
     fig_dir.mkdir(parents=True, exist_ok=True)
     suite = campaigns[0].manifest.suite
     title = f"tep-asm episode viewer: {suite}"
-    toc, body = [], []
+    toc, body, jobs = [], [], []
+
+    def figure(kind: str, runs: list[EpisodeRun], stem: Path, heading: str | None) -> Path:
+        jobs.append(FigureJob(kind, tuple(runs), heading, stem.relative_to(out_dir).as_posix()))
+        return stem.with_name(f"{stem.name}.png")
+
     for scenario, seeds in _groups(campaigns).items():
         runs_by_seed = {seed: [r for c in campaigns if (r := c.episode(scenario, seed)) is not None] for seed in seeds}
         links = " ".join(f'<a href="#{_e(quote(_section_id(r)))}">{_e(r.result.config)} seed {r.result.seed}</a>'
@@ -220,13 +238,13 @@ def write_viewer(campaigns: list[Campaign], out_dir: Path, tables_html: str = ""
             runs = runs_by_seed[seed]
             if len(campaigns) > 1:
                 configs = ", ".join(r.result.config for r in runs)
-                png = overlay_figure(runs, fig_dir / OVERLAY_DIR / f"{runs[0].key}",
-                                     f"{scenario} seed {seed}: {configs}")[0]
+                png = figure("overlay", runs, fig_dir / OVERLAY_DIR / f"{runs[0].key}",
+                             f"{scenario} seed {seed}: {configs}")
                 alt = (f"{scenario} seed {seed} under {configs} overlaid: reactor pressure, reactor feed A and A feed "
                        "against time, limits dashed, accepted actions numbered, trips crossed")
                 body.append(_figure_html(png, out_dir, alt, f"{scenario} seed {seed}, every configuration."))
             for run in runs:
-                png = episode_figure(run, fig_dir / run.result.config / run.key)[0]
+                png = figure("episode", [run], fig_dir / run.result.config / run.key, None)
                 body.append(_episode_section(run, png, out_dir))
         body.append("</section>")
     sources = "".join(f"<li>{_e(c.config)}: {_e(c.path)} ({_e(c.manifest.created_utc)}, commit "
@@ -238,6 +256,4 @@ def write_viewer(campaigns: list[Campaign], out_dir: Path, tables_html: str = ""
             f'<section id="tables">{tables_html}</section>'
             f'<nav id="contents"><h2>Episodes</h2><ul>{"".join(toc)}</ul></nav>'
             f"<main>{''.join(body)}</main></body></html>\n")
-    index = out_dir / "index.html"
-    atomic_write(index, page)
-    return index
+    return page, jobs
