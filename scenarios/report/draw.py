@@ -54,6 +54,7 @@ class DrawStats:
     cached: int = 0
     damaged: int = 0
     keys: dict[str, str] = field(default_factory=dict)  # stem -> cache key
+    drawn_stems: list[str] = field(default_factory=list)  # the figures drawn, in the report's order
 
 
 def figure_cache_dir() -> Path:
@@ -252,3 +253,4 @@ def _keep(todo: list[tuple[FigureJob, str]], results, out_dir: Path, store: Figu
             store.put(key, parts)
         figures.write_rendered(parts, out_dir / job.stem)
         stats.drawn += 1
+        stats.drawn_stems.append(job.stem)
