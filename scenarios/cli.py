@@ -134,6 +134,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     f = report.figures
     print(f"figures: {f.drawn} drawn, {f.cached} from the cache" + (f" ({f.damaged} damaged entries redrawn)"
                                                                        if f.damaged else ""), file=sys.stderr)
+    if f.unstored:
+        print(f"figure cache not written ({f.unstored}); the report is whole", file=sys.stderr)
     print(f"report written to {report.path}: open {report.index}")
     print((report.path / "tables" / "headline.md").read_text(), end="")
     return 0

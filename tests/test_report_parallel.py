@@ -131,6 +131,15 @@ def test_a_damaged_cache_entry_is_redrawn_never_served(dirs, one_cached, tmp_pat
     assert FigureCache(cache).get(first.figures.keys[stem]) is not None  # stored again, whole
 
 
+def test_a_cache_that_cannot_be_written_leaves_the_report_whole(dirs, one_cached, tmp_path):
+    first, root = one_cached
+    blocked = tmp_path / "not-a-folder"
+    blocked.write_text("a file where the cache would go")
+    report = build_report([dirs[0]], tmp_path / "report", replicates=50, workers=1, cache=blocked)
+    assert report.figures.drawn == len(first.figures.keys) and report.figures.unstored
+    assert _files(tmp_path / "report") == _files(root / "first")
+
+
 def _worker_state() -> tuple[str, list[int]]:
     import matplotlib
     from threadpoolctl import threadpool_info

@@ -31,7 +31,7 @@ import numpy as np
 from scenarios.model import CampaignError
 from scenarios.report import figures, load
 from scenarios.report.load import Attempt, EpisodeRun, Invocation
-from tep_casadi.files import atomic_write
+from tep_casadi.files import DiskFull, atomic_write
 
 KINDS = ("episode", "overlay", "comparison")
 CACHE_FORMAT = 1
@@ -55,6 +55,7 @@ class DrawStats:
     damaged: int = 0
     keys: dict[str, str] = field(default_factory=dict)  # stem -> cache key
     drawn_stems: list[str] = field(default_factory=list)  # the figures drawn, in the report's order
+    unstored: str | None = None  # why drawn figures could not be stored in the cache (the report is still whole)
 
 
 def figure_cache_dir() -> Path:
@@ -94,7 +95,7 @@ def code_digest() -> str:
     h = hashlib.sha256()
     for module in (figures, load, sys.modules[__name__]):
         h.update(inspect.getsource(module).encode())
-    h.update(json.dumps([CACHE_FORMAT, matplotlib.__version__, np.__version__, PIL.__version__, Path(font).name,
+    h.update(json.dumps([CACHE_FORMAT, matplotlib.__version__, np.__version__, PIL.__version__, font,
                          schema, alarms, load.LATENCY_H, rc], default=str).encode())
     return h.hexdigest()
 
@@ -163,7 +164,7 @@ class FigureCache:
         path = self.path(key)
         try:
             raw = path.read_bytes()
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):
             return None
         except OSError as exc:
             raise Damaged(f"unreadable: {exc}") from None
@@ -208,7 +209,7 @@ def draw_figures(jobs: list[FigureJob], out_dir: Path, workers: int = 1, cache: 
         raise CampaignError(f"--workers must be at least 1, not {workers}")
     stems = [j.stem for j in jobs]
     if len(set(stems)) != len(stems):
-        raise CampaignError("two figures of the report would have the same name")  # a bug, not bad input
+        raise ValueError("two figures of the report would have the same name")  # a bug, not bad input
     out_dir = Path(out_dir)
     store = None if cache is None else FigureCache(cache)
     stats = DrawStats()
@@ -249,8 +250,11 @@ def draw_figures(jobs: list[FigureJob], out_dir: Path, workers: int = 1, cache: 
 def _keep(todo: list[tuple[FigureJob, str]], results, out_dir: Path, store: FigureCache | None,
           stats: DrawStats) -> None:
     for (job, key), parts in zip(todo, results):
-        if store is not None:
-            store.put(key, parts)
+        if store is not None and stats.unstored is None:
+            try:
+                store.put(key, parts)
+            except (OSError, DiskFull) as exc:  # a cache is a saving, not a reason to fail the report
+                stats.unstored = f"{store.root}: {exc}"
         figures.write_rendered(parts, out_dir / job.stem)
         stats.drawn += 1
         stats.drawn_stems.append(job.stem)
