@@ -237,7 +237,7 @@ def _cmd_quickstart(args: argparse.Namespace) -> int:
     print(f"reference vs baseline: {result['b']} episodes held only by the reference, {result['c']} only by the "
           f"baseline; difference {result['delta']:+.3f} (95% CI {result['ci95'][0]:+.3f} to {result['ci95'][1]:+.3f}), "
           f"exact McNemar p = {result['mcnemar_p']:.2g}")
-    report = build_report(dirs, out / "report")
+    report = build_report(dirs, out / "report", workers=args.workers)
     print(f"report written to {report.path}: open {report.index}")
     return 0
 
