@@ -185,6 +185,9 @@ def render(fig: Figure) -> dict[str, bytes]:
         with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "tep-asm"}):
             fig.savefig(buf, format=fmt, **extra)
         out[fmt] = buf.getvalue()
+        # the layout is solved once, for the PNG, and the SVG keeps it: constrained layout
+        # was 39 % of a cold report when each format solved it again (docs/reports.md)
+        fig.set_layout_engine("none")
     return out
 
 
