@@ -160,15 +160,24 @@ def roll_out_batch(start: PlantState, controller: np.ndarray, setpoints: np.ndar
     return roll_out_horizons(start, controller, setpoints, actions, (horizon_h,), w_held, step_s)[0]
 
 
-def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
-                      actions: Sequence[Action | None], horizons_h: Sequence[float],
-                      w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S) -> list[list[Outcome]]:
-    """``roll_out_batch`` at several horizons at once (outcomes[h][a]): the shadow is
-    deterministic and does not depend on its horizon, so a shorter horizon's rollout is
-    the first part of the longest one, which alone is run."""
+@dataclass(frozen=True)
+class ShadowPath:
+    """One batched rollout's record: the true outputs of every model step (rows, to the
+    trip or the horizon), each step's interlock code, kernel steps per model step."""
+
+    true: np.ndarray
+    codes: np.ndarray
+    stride: int
+
+
+def batched_paths(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
+                  actions: Sequence[Action | None], horizon_h: float, w_held: np.ndarray | None = None,
+                  step_s: float = SHADOW_STEP_S) -> list[ShadowPath | None]:
+    """The shadow under each action from one start (None where the action is a shutdown):
+    one shadow, its inputs built once for the whole horizon, each copy run through the
+    same compiled loops (an hour of scans per call) until it trips."""
     stride = shadow_stride(step_s)
-    scans = [int(round(h / SCAN_H)) for h in horizons_h]
-    n_scans = max(scans)
+    n_scans = int(round(horizon_h / SCAN_H))
     plans = [_plan(a, controller, setpoints, start.step, n_scans) for a in actions]
     loop = shadow_loop(start, controller, setpoints, n_scans * SCAN_H, w_held, step_s)
     per_scan = STEPS_PER_SCAN // stride
@@ -179,13 +188,10 @@ def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.n
         chunks.append((n, done, step, gas_new[:, None], prod_new[:, None], loop.plant.model_inputs(step, n * per_scan)))
         step += n * STEPS_PER_SCAN
         done += n
-    g = tags.TRUE_OUTPUTS.index("product_g_true")
-    out: list[list[Outcome]] = [[] for _ in scans]
+    paths: list[ShadowPath | None] = []
     for plan in plans:
         if plan.shutdown:
-            for o in out:
-                o.append(Outcome(True, None, None, margins(start.true[None, :]), float(start.true[g]),
-                                 shutdown_ordered=True))
+            paths.append(None)
             continue
         carried = (start.x, start.vcv, start.an_held, start.an_sample, 0.0, plan.controller, start.y)
         trues, codes = [], []
@@ -194,23 +200,46 @@ def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.n
             if not np.all(np.isfinite(res[0])):
                 raise RuntimeError(f"shadow became non-finite between t = {step * STEP_H:.4f} h and "
                                    f"{(step + n * STEPS_PER_SCAN) * STEP_H:.4f} h")
-            trues.append(res[9].copy())
-            codes.append(res[8][:, 0].copy())
-            if np.any(codes[-1] > 0):
+            code = res[8][:, 0]
+            hit = np.flatnonzero(code > 0)
+            k = code.size if hit.size == 0 else int(hit[0]) + 1
+            trues.append(res[9][:k].copy())
+            codes.append(code[:k].copy())
+            if hit.size:
                 break  # a tripped shadow is not stepped further
             carried = (res[0][-1].copy(), res[1][-1].copy(), res[2][-1].copy(), res[3][-1].copy(), 0.0,
                        res[5][-1].copy(), res[7][-1].copy())
-        true_all, code_all = np.concatenate(trues), np.concatenate(codes)
-        for o, n_h in zip(out, scans):
-            code = code_all[: n_h * per_scan]
+        paths.append(ShadowPath(np.concatenate(trues), np.concatenate(codes), stride))
+    return paths
+
+
+def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
+                      actions: Sequence[Action | None], horizons_h: Sequence[float],
+                      w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S) -> list[list[Outcome]]:
+    """``roll_out_batch`` at several horizons at once (outcomes[h][a]): the shadow is
+    deterministic and does not depend on its horizon, so a shorter horizon's rollout is
+    the first part of the longest one, which alone is run."""
+    paths = batched_paths(start, controller, setpoints, actions, max(horizons_h), w_held, step_s)
+    g = tags.TRUE_OUTPUTS.index("product_g_true")
+    out: list[list[Outcome]] = []
+    for h in horizons_h:
+        rows = int(round(h / SCAN_H)) * (STEPS_PER_SCAN // shadow_stride(step_s))
+        row: list[Outcome] = []
+        for path in paths:
+            if path is None:
+                row.append(Outcome(True, None, None, margins(start.true[None, :]), float(start.true[g]),
+                                   shutdown_ordered=True))
+                continue
+            code = path.codes[:rows]
             hit = np.flatnonzero(code > 0)
             take = code.size if hit.size == 0 else int(hit[0]) + 1
-            true = true_all[:take]
+            true = path.true[:take]
             trip = Trip(int(code[take - 1]))
-            o.append(Outcome(
+            row.append(Outcome(
                 within_constraints=trip is Trip.NONE,
-                time_to_trip_h=round(stride * take * STEP_H, 6) if trip is not Trip.NONE else None,
+                time_to_trip_h=round(path.stride * take * STEP_H, 6) if trip is not Trip.NONE else None,
                 trip_reason=trip.reason, min_margins=margins(true), pct_g_end=float(true[-1, g])))
+        out.append(row)
     return out
 
 

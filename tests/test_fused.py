@@ -119,3 +119,24 @@ def test_shorter_horizons_are_the_first_part_of_the_longest_rollout(upset):
     table = roll_out_horizons(upset.start, upset.controller, upset.setpoint_vector, actions, horizons, upset.w)
     for h, row in zip(horizons, table):
         assert row == [predict(upset.start, upset.controller, upset.setpoint_vector, a, h, upset.w) for a in actions]
+
+
+def test_a_batch_records_each_copy_as_its_own_shadow_loop_would(upset):
+    """Trajectories, not only outcomes: every model step's true outputs of each batched
+    copy equal those of a shadow loop given that action alone."""
+    from estimation.whatif import batched_paths, shadow_loop
+    from tep_casadi import tags
+    from tep_casadi.regulatory.actions import apply, later_steps
+
+    actions = [None if a is None else parse_action(a) for a in ACTIONS]
+    paths = batched_paths(upset.start, upset.controller, upset.setpoint_vector, actions, 3.0, upset.w)
+    for action, path in zip(actions, paths):
+        loop = shadow_loop(upset.start, upset.controller, upset.setpoint_vector, 3.0, upset.w)
+        later = ()
+        if action is not None:
+            later = later_steps(action, dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist())), loop.time_h)
+            if apply(action, loop):
+                assert path is None  # a shutdown is not rolled out
+                continue
+        rec = loop.run(int(round(3.0 / SCAN_H)), later)
+        np.testing.assert_array_equal(path.true, rec.true)
