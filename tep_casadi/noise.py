@@ -68,14 +68,13 @@ class UniformStream:
         exps = np.asarray(draw_index, dtype=np.int64) - len(self._transient)
         if exps.size == 0:
             return np.empty(0)
-        factors = [(self._g_exact * pow(_A, int(exps[0]), 1 << 32)) & _MASK]
-        jumps = {int(d): pow(_A, int(d), 1 << 32) for d in np.unique(np.diff(exps))}
-        factors += [jumps[int(d)] for d in np.diff(exps)]
-        out, acc = np.empty(exps.size), 1
-        for i, f in enumerate(factors):  # a few thousand integer products per block
-            acc = (acc * f) & _MASK
-            out[i] = acc
-        return out
+        # g_i = g_(i-1) * A^(step) mod 2^32: a running product of per-step factors. In
+        # uint64 it wraps modulo 2^64, a multiple of 2^32, so the low 32 bits are exact.
+        steps, jump = np.unique(np.diff(exps), return_inverse=True)
+        factors = np.empty(exps.size, dtype=np.uint64)
+        factors[0] = (self._g_exact * pow(_A, int(exps[0]), 1 << 32)) & _MASK
+        factors[1:] = np.array([pow(_A, int(d), 1 << 32) for d in steps], dtype=np.uint64)[jump]
+        return (np.cumprod(factors, dtype=np.uint64) & np.uint64(_MASK)).astype(np.float64)
 
     def take(self, i0: int, n: int) -> np.ndarray:
         """Draws i0 .. i0 + n - 1, in [0, 1)."""
