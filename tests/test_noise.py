@@ -69,3 +69,20 @@ def test_noise_amplitudes():
     std = np.array([XMEAS_NOISE_STD[tags.XMEAS.index(n)] for n in tags.CONTINUOUS])
     assert np.allclose(v.std(axis=0) / std, 1.0, atol=0.03)
     assert np.allclose(v.mean(axis=0) / std, 0.0, atol=0.03)
+
+
+def test_generator_states_by_running_product_equal_direct_modular_powers():
+    """``states_before`` jumps the generator by a running uint64 product (it wraps modulo
+    2^64, a multiple of 2^32); each state must equal g_t * A^(i - t) mod 2^32 computed
+    directly with Python's exact integers, for irregular index sets and several seeds."""
+    from tep_casadi.noise import _A, UniformStream
+
+    rng = np.random.default_rng(0)
+    for seed in (1431655765.0, 1.0, 7.0, 4294967295.0, 123456789.0):
+        stream = UniformStream(seed)
+        t = stream.transient_length
+        g_t = stream._g_exact
+        for _ in range(5):
+            idx = t + np.cumsum(rng.integers(0, 5000, size=int(rng.integers(1, 2000))))
+            direct = [float((g_t * pow(_A, int(i) - t, 1 << 32)) % (1 << 32)) for i in idx]
+            assert stream.states_before(idx).tolist() == direct
