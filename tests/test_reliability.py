@@ -159,7 +159,8 @@ def _wait_for(predicate, timeout_s: float = 120.0) -> None:
 
 
 def test_a_second_campaign_on_a_locked_directory_is_refused_naming_the_holder(tmp_path):
-    suite = _suite(tmp_path / "s.json", ids=("A1", "S1", "Q1"), horizon_h=48.0, seeds=(1, 2, 3))
+    # 18 episodes on one worker: still running while two more campaigns start and are refused
+    suite = _suite(tmp_path / "s.json", ids=("A1", "S1", "Q1", "A2", "S2", "Q2"), horizon_h=48.0, seeds=(1, 2, 3))
     out = tmp_path / "c"
     first = _start("campaign", "--config", "baseline", "--out", str(out), "--unfrozen", "--suite", str(suite),
                    "--workers", "1")
@@ -173,7 +174,7 @@ def test_a_second_campaign_on_a_locked_directory_is_refused_naming_the_holder(tm
         assert len(err) == 1 and "locked" in err[0] and f'"pid": {first.pid}' in err[0]
     assert first.wait(timeout=600) == 0, first.stderr
     manifest, episodes = load_campaign(out)
-    assert manifest.config == "baseline" and len(episodes) == 9 and {e.config for e in episodes} == {"baseline"}
+    assert manifest.config == "baseline" and len(episodes) == 18 and {e.config for e in episodes} == {"baseline"}
     assert not (out / ".lock").exists()  # released cleanly
 
 
@@ -228,11 +229,14 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads the process table from /proc")
 def test_after_sigkill_of_the_campaign_no_process_of_it_is_alive_a_second_later(tmp_path):
     out = tmp_path / "c"
-    suite = _suite(tmp_path / "s.json", ids=("A1", "S1"), horizon_h=48.0, seeds=(1, 2))
+    # 18 episodes: long enough that the campaign is still running when it is killed (a
+    # 48-h baseline episode takes well under a second now)
+    suite = _suite(tmp_path / "s.json", ids=("A1", "S1", "Q1", "A2", "S2", "Q2"), horizon_h=48.0, seeds=(1, 2, 3))
     proc = _start("campaign", "--config", "baseline", "--out", str(out), "--unfrozen", "--suite", str(suite))
     _wait_for(lambda: len(_children(proc.pid)) >= 2)  # the pool's workers are up
-    time.sleep(1.0)
+    _wait_for(lambda: any((out / "episodes").glob("*.json")))  # and working
     workers = _children(proc.pid)
+    assert len(list((out / "episodes").glob("*.json"))) < 18, "the campaign ended before it could be killed"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     time.sleep(1.0)
@@ -270,9 +274,17 @@ def test_a_campaign_killed_five_times_resumes_to_the_uninterrupted_result(tmp_pa
     assert subprocess.run([sys.executable, "-m", "scenarios.cli", "campaign", "--config", "baseline", "--out",
                            str(whole)], cwd=ROOT, capture_output=True).returncode == 0
     out = tmp_path / "killed"
+    def done() -> int:
+        return len(list((out / "episodes").glob("*.json")))
+
     for i in range(5):
+        before = done()
         proc = _start("campaign", "--config", "baseline", "--out", str(out), "--resume")
-        time.sleep(rng.uniform(3.0, 12.0))
+        # killed while it works: after its next episode, at a random moment within a second
+        # (a 48-h baseline episode takes well under a second, the whole campaign seconds)
+        _wait_for(lambda: done() > before or proc.poll() is not None)
+        time.sleep(rng.uniform(0.0, 1.0))
+        assert proc.poll() is None, "the campaign ended before it was killed"
         target = proc.pid
         if i % 2 and _children(proc.pid):
             target = rng.choice(_children(proc.pid))  # a worker: the campaign stops, naming it
