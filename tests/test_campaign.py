@@ -79,7 +79,8 @@ def test_campaign_compare_and_refusals(tmp_path, capsys):
 
 
 def test_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path):
-    suite = mini_suite(tmp_path / "suite.json", horizon_h=12.0)
+    # 48 h: each episode lasts long enough (under a second now) for the kill to land mid-campaign
+    suite = mini_suite(tmp_path / "suite.json", horizon_h=48.0)
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "scenarios.cli", "campaign", "--config", "reference", "--out", str(out),
            "--suite", str(suite), "--unfrozen", "--workers", "1"]
