@@ -8,12 +8,13 @@ from __future__ import annotations
 import time
 import warnings
 
+from tep_casadi.bench import best_time_s
 from tep_casadi.disturbances import IdvSchedule
 from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator
 from tep_casadi.regulatory.controller import REFERENCE
 
 from estimation.ekf import PlantEKF, filter_record
-from estimation.whatif import predict, roll_out_batch, state_from_estimate
+from estimation.whatif import KERNEL_STEP_S, predict, roll_out_batch, state_from_estimate
 from tep_casadi.regulatory.actions import parse_action
 
 # 16 admissible candidates a search over the interface would roll out from one state:
@@ -27,14 +28,7 @@ CANDIDATES = (None, '{"kind":"activate","component":"trims"}', '{"kind":"activat
               '{"kind":"procedure","procedure":"min_rate_park"}')
 
 
-def _best_s(fn, repeats: int = 3) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
+COARSE_STEP_S = 2 * KERNEL_STEP_S  # the 3.6-s shadow step, timed beside the default
 WARM_UP_STEPS = 2000  # plant steps filtered before timing (the filter's start-up transient)
 
 
@@ -52,14 +46,14 @@ def run_estimation_benchmark() -> dict[str, float]:
         t_ekf = (time.perf_counter() - t0) / len(est)
     start = state_from_estimate(est[-1], sim.step, sim.measurement, rec.xmv[-1])
     w = est[-1].disturbance_vector()
-    predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=1.8)  # load the compiled code
-    predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=3.6)
+    predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=KERNEL_STEP_S)  # load the compiled code
+    predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=COARSE_STEP_S)
     actions = [None if a is None else parse_action(a) for a in CANDIDATES]
-    roll_out_batch(start, sim.controller, sim.setpoints, actions, 6.0, w, 1.8)
-    one = _best_s(lambda: predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=1.8))
-    coarse = _best_s(lambda: predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=3.6))
-    batch = _best_s(lambda: roll_out_batch(start, sim.controller, sim.setpoints, actions, 6.0, w, 1.8), 2)
-    alone = _best_s(lambda: [predict(start, sim.controller, sim.setpoints, a, 6.0, w, step_s=1.8) for a in actions], 1)
+    roll_out_batch(start, sim.controller, sim.setpoints, actions, 6.0, w, KERNEL_STEP_S)
+    one = best_time_s(lambda: predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=KERNEL_STEP_S), 3)
+    coarse = best_time_s(lambda: predict(start, sim.controller, sim.setpoints, None, 6.0, w, step_s=COARSE_STEP_S), 3)
+    batch = best_time_s(lambda: roll_out_batch(start, sim.controller, sim.setpoints, actions, 6.0, w, KERNEL_STEP_S), 2)
+    alone = best_time_s(lambda: [predict(start, sim.controller, sim.setpoints, a, 6.0, w, step_s=KERNEL_STEP_S) for a in actions], 1)
     return {"ekf_step_ms": round(t_ekf * 1e3, 3), "whatif_6h_ms": round(one * 1e3, 2),
             "whatif_6h_3p6s_step_ms": round(coarse * 1e3, 2), "batch_16x6h_ms": round(batch * 1e3, 1),
             "batch_16x6h_over_one": round(batch / one, 2), "sixteen_alone_16x6h_ms": round(alone * 1e3, 1)}

@@ -185,6 +185,12 @@ class Estimate:
         return w
 
 
+def _regularization(P: np.ndarray) -> float:
+    """The projection's Cholesky regularization: L L' = P + eps I, eps relative to P's
+    mean variance, so that an ill-conditioned covariance still factors."""
+    return 1e-12 * max(np.trace(P) / N, 1e-30)
+
+
 @dataclass
 class FilterState:
     """The filter's estimate and covariance (filterpy's attribute names), for the
@@ -299,14 +305,14 @@ class ReferenceEKF:
         P = L L'), so that no inverse of the ill-conditioned covariance is formed. Only
         the violated bounds enter the QP; if the projected point violates another bound,
         it joins and the QP is solved again (an active-set outer loop, rarely needed)."""
-        s = self.filter.x
-        violated = (s < self._lo) | (s > self._hi)
-        self.projected = bool(violated.any())
-        if not self.projected:
+        rows = self._violated_rows()
+        if rows is None:
             return
-        P = self.filter.P
-        L = np.linalg.cholesky(P + np.eye(N) * 1e-12 * max(np.trace(P) / N, 1e-30))
-        rows = np.flatnonzero(violated)
+        import osqp  # the reference's projection (and the exact one's fallback): loaded when used
+        import scipy.sparse as sp
+
+        s, P = self.filter.x, self.filter.P
+        L = np.linalg.cholesky(P + np.eye(N) * _regularization(P))
         for _ in range(6):
             lo = np.where(np.isfinite(self._lo[rows]), self._lo[rows] - s[rows], -np.inf)
             hi = np.where(np.isfinite(self._hi[rows]), self._hi[rows] - s[rows], np.inf)
@@ -314,9 +320,6 @@ class ReferenceEKF:
             # backend on each new problem (8 % of an EKF-started episode, docs/estimation.md),
             # and a machine with osqp's MKL or CUDA algebra installed would pick it and
             # estimate differently
-            import osqp  # the reference's projection (and the exact one's fallback): loaded when used
-            import scipy.sparse as sp
-
             qp = osqp.OSQP(algebra="builtin")
             qp.setup(P=sp.eye(N, format="csc"), q=np.zeros(N), A=sp.csc_matrix(L[rows]), l=lo, u=hi,
                      verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000)
@@ -324,14 +327,28 @@ class ReferenceEKF:
             if res.x is None or not np.all(np.isfinite(res.x)):
                 return
             candidate = s + L @ res.x
-            tol = 1e-9 * np.maximum(1.0, np.abs(candidate))
-            new = np.flatnonzero(((candidate < self._lo - tol) | (candidate > self._hi + tol)) & ~np.isin(
-                np.arange(N), rows))
+            new = self._newly_outside(candidate, rows)
             if new.size == 0:
                 break
             rows = np.union1d(rows, new)
         # the bounds hold to solver tolerance; clipping removes only that round-off
         self.filter.x = np.clip(candidate, self._lo, self._hi)
+
+    def _violated_rows(self) -> np.ndarray | None:
+        """The augmented entries outside their bounds, None when there are none (and
+        ``projected`` says whether this scan projects)."""
+        s = self.filter.x
+        violated = (s < self._lo) | (s > self._hi)
+        self.projected = bool(violated.any())
+        return np.flatnonzero(violated) if self.projected else None
+
+    def _newly_outside(self, candidate: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Entries of a projected point outside their bounds beyond solver tolerance that
+        were not among the QP's rows: they join it (the active-set outer loop)."""
+        tol = 1e-9 * np.maximum(1.0, np.abs(candidate))
+        outside = (candidate < self._lo - tol) | (candidate > self._hi + tol)
+        outside[rows] = False
+        return np.flatnonzero(outside)
 
     def estimate(self) -> Estimate:
         s = self.filter.x
@@ -409,14 +426,11 @@ class PlantEKF(ReferenceEKF):
     def _project(self) -> None:
         """As ``ReferenceEKF._project``, each QP solved exactly (``ekf_compiled.project_exact``)
         with the same regularized covariance L L' = P + eps I; osqp if that does not settle."""
-        s = self.filter.x
-        violated = (s < self._lo) | (s > self._hi)
-        self.projected = bool(violated.any())
-        if not self.projected:
+        rows = self._violated_rows()
+        if rows is None:
             return
-        P = self.filter.P
-        eps = 1e-12 * max(np.trace(P) / N, 1e-30)  # the reference's Cholesky regularization
-        rows = np.flatnonzero(violated)
+        s, P = self.filter.x, self.filter.P
+        eps = _regularization(P)
         for _ in range(6):
             Pc = P[:, rows]  # columns of P + eps I
             Pc[rows, np.arange(rows.size)] += eps
@@ -425,12 +439,10 @@ class PlantEKF(ReferenceEKF):
             except C.ProjectionNotSettled:
                 self._project_osqp()
                 return
-            tol = 1e-9 * np.maximum(1.0, np.abs(candidate))
-            outside = (candidate < self._lo - tol) | (candidate > self._hi + tol)
-            outside[rows] = False
-            if not outside.any():
+            new = self._newly_outside(candidate, rows)
+            if new.size == 0:
                 break
-            rows = np.union1d(rows, np.flatnonzero(outside))
+            rows = np.union1d(rows, new)
         self.filter.x = np.clip(candidate, self._lo, self._hi)
 
 

@@ -30,6 +30,7 @@ from scenarios.campaign import BENCHMARK
 from scenarios.configs import REFERENCE_CONFIG, config
 from scenarios.episode import run_episode
 from scenarios.model import load_suite
+from tep_casadi.bench import best_time_s
 
 EPISODE = ("S1", 1)  # the issue's 48-h scripted episode: a compound fault, seed 1
 STUDIO_H_PER_S = 47.0  # tep-studio's published RK4 figure, simulated hours per second
@@ -48,15 +49,6 @@ class Row:
     tep_studio: float | None = None  # the same run's tep-studio figure, where there is one
 
 
-def _best(fn, repeats: int) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def episode_times(repeats: int = 1) -> dict[str, float]:
     """The 48-h scripted (EKF) episode and the reference alone, interleaved, one BLAS thread."""
     suite = load_suite(BENCHMARK)
@@ -67,8 +59,8 @@ def episode_times(repeats: int = 1) -> dict[str, float]:
         run_episode(scenario, EPISODE[1], scripted, 1.0)
         t_ref, t_scr = float("inf"), float("inf")
         for _ in range(repeats):
-            t_ref = min(t_ref, _best(lambda: run_episode(scenario, EPISODE[1], reference, suite.horizon_h), 1))
-            t_scr = min(t_scr, _best(lambda: run_episode(scenario, EPISODE[1], scripted, suite.horizon_h), 1))
+            t_ref = min(t_ref, best_time_s(lambda: run_episode(scenario, EPISODE[1], reference, suite.horizon_h), 1))
+            t_scr = min(t_scr, best_time_s(lambda: run_episode(scenario, EPISODE[1], scripted, suite.horizon_h), 1))
     return {"scripted_episode_48h_s": round(t_scr, 3), "reference_episode_48h_s": round(t_ref, 3),
             "scripted_over_reference": round(t_scr / t_ref, 2)}
 
@@ -113,14 +105,13 @@ print(time.perf_counter() - t0)
 def fresh_compile() -> dict[str, float]:
     """The sensitivity Jacobians compiled into an empty cache, in a child process: wall
     time and the largest resident set of the child and its compiler (ru_maxrss of the
-    children, the largest one)."""
+    children is the largest over every child so far, so ``run_all`` runs this first)."""
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, TEP_ASM_CACHE=cache)
-        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
         out = subprocess.run([sys.executable, "-c", _COMPILE], check=True, capture_output=True, text=True, env=env)
         peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return {"jacobian_compile_s": round(float(out.stdout.strip()), 1),
-            "jacobian_compile_peak_gb": round(max(peak_kb, before) / 1024 ** 2, 2)}
+            "jacobian_compile_peak_gb": round(peak_kb / 1024 ** 2, 2)}
 
 
 def report_times(campaigns: list[Path], workers: int = 2) -> dict[str, float]:
@@ -134,7 +125,7 @@ def report_times(campaigns: list[Path], workers: int = 2) -> dict[str, float]:
         times = []
         for i in range(2):
             cmd = [sys.executable, "-m", "scenarios.cli", "report", *map(str, campaigns), "--out",
-                   str(Path(tmp) / f"report{i}")]
+                   str(Path(tmp) / f"report{i}"), "--workers", str(workers)]
             t0 = time.perf_counter()
             subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
             times.append(time.perf_counter() - t0)

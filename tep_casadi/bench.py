@@ -32,7 +32,9 @@ _CHAIN = 2000
 _UNROLL = 20
 
 
-def _best(fn, repeats: int = 5) -> float:
+def best_time_s(fn, repeats: int = 5) -> float:
+    """The shortest wall time of ``repeats`` calls of ``fn``: on a shared machine the
+    least disturbed run is the closest to the code's own cost (every layer's bench)."""
     best = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -55,7 +57,7 @@ def rhs_evaluation_s() -> float:
     chain = BufferedFunction(compile_function(link.mapaccum("bench_rhs_chain", _CHAIN // _UNROLL, 1)))
     x0, u0, w0 = base_point()
     chain(x0, u0, w0)
-    return _best(lambda: chain(x0, u0, w0)) / _CHAIN
+    return best_time_s(lambda: chain(x0, u0, w0)) / _CHAIN
 
 
 def step_s() -> float:
@@ -67,7 +69,7 @@ def step_s() -> float:
     f = BufferedFunction(_compiled(n))
     args = (s.x, s.vcv, s.an_held, s.an_sample, 0.0, xmv, *sim._exogenous(0, n))
     f(*args)
-    return _best(lambda: f(*args)) / n
+    return best_time_s(lambda: f(*args)) / n
 
 
 def open_loop_run_s(hours: float) -> tuple[float, float]:
@@ -101,7 +103,7 @@ def tep_studio_run_s(hours: float) -> float | None:
         for _ in range(int(round(hours / 0.01))):
             plant.advance(u, control_interval=0.01)
 
-    return _best(run, 3)
+    return best_time_s(run, 3)
 
 
 def closed_loop_run_s(hours: float = 48.0) -> float:
@@ -117,7 +119,7 @@ def closed_loop_run_s(hours: float = 48.0) -> float:
         sim = ClosedLoopSimulator(schedule, horizon_h=hours, configuration=REFERENCE)
         sim.advance(int(round(hours / 0.01)))
 
-    return _best(run, 2)
+    return best_time_s(run, 2)
 
 
 def tep_studio_closed_loop_s(hours: float = 48.0) -> float | None:
@@ -139,7 +141,7 @@ def tep_studio_closed_loop_s(hours: float = 48.0) -> float | None:
             controller=RickerMultiLoopController(enable_overrides=True), control_interval=0.01, horizon=hours)
         runner.run(seed=k.DEFAULT_SEED, disturbance_schedule=schedule, record_every=100)
 
-    return _best(run, 1)
+    return best_time_s(run, 1)
 
 
 def run_benchmark(hours: float = 2.0) -> dict[str, float | int | None]:

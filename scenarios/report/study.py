@@ -21,6 +21,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 from threadpoolctl import threadpool_limits
@@ -125,9 +126,13 @@ def _predictions(ctx: ShadowContext, proposals: list[Proposal], horizons_h: list
         actions.setdefault(p.action.model_dump_json(), p.action)
     outcomes = roll_out_horizons(ctx.start, ctx.controller, ctx.setpoints, list(actions.values()), horizons_h,
                                  ctx.w_held, ctx.step_s)
-    keys = list(actions)
-    return {h: (lambda table: lambda action: table[None if action is None else action.model_dump_json()])(
-        dict(zip(keys, row))) for h, row in zip(horizons_h, outcomes)}
+    tables = {h: dict(zip(actions, row)) for h, row in zip(horizons_h, outcomes)}
+    return {h: partial(_look_up, table) for h, table in tables.items()}
+
+
+def _look_up(table: dict, action) -> object:
+    """A recorded prediction, by the action's JSON (None: holding)."""
+    return table[None if action is None else action.model_dump_json()]
 
 
 def _episode_job(payload: str) -> str:

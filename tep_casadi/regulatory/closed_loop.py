@@ -29,6 +29,12 @@ SCAN_LOOP_SIZES = (100, 10, 1)  # scans per compiled call (100 scans = 1 h)
 N_CARRIED = 7  # plant (x, vcv, an_held, an_sample, tripped), controller state, last y
 
 
+def _suffix(substeps: int) -> str:
+    """Function names: the kernel's 20 steps per scan keep the plain name, a shadow's
+    coarser scan is named by its step count."""
+    return "" if substeps == STEPS_PER_SCAN else f"_{substeps}"
+
+
 @lru_cache(maxsize=None)
 def closed_loop_scan(substeps: int = STEPS_PER_SCAN) -> ca.Function:
     """(plant carried, c, y, set-points, activation, analyzer flags, per-step inputs)
@@ -56,8 +62,7 @@ def closed_loop_scan(substeps: int = STEPS_PER_SCAN) -> ca.Function:
     outputs = [x_n, vcv_n, held_n, sample_n, tripped_n, c_next, y_steps[:, -1], y_steps, trip, true, xmv, diag]
     out_names = ["x_next", "vcv_next", "an_held_next", "an_sample_next", "tripped_next", "c_next", "y_next",
                  "y_steps", "trip_steps", "true_steps", "xmv", "diagnostics"]
-    suffix = "" if substeps == STEPS_PER_SCAN else f"_{substeps}"
-    return ca.Function(f"tep_closed_loop_scan{suffix}", inputs, outputs, in_names, out_names)
+    return ca.Function(f"tep_closed_loop_scan{_suffix(substeps)}", inputs, outputs, in_names, out_names)
 
 
 @lru_cache(maxsize=None)
@@ -65,14 +70,13 @@ def _compiled_scans(n_scans: int, substeps: int = STEPS_PER_SCAN) -> ca.Function
     """``n_scans`` scans in one compiled call; the carried values are returned after
     every scan (a column each), so a caller can stop at any scan without re-running.
     Found by the model's source key on a warm cache (no symbolic build)."""
-    suffix = "" if substeps == STEPS_PER_SCAN else f"_{substeps}"
-    return cached_function(f"tep_scan_states{n_scans}{suffix}", lambda: _scan_states(n_scans, substeps),
+    return cached_function(f"tep_scan_states{n_scans}{_suffix(substeps)}", lambda: _scan_states(n_scans, substeps),
                            args=(n_scans, substeps))
 
 
 def _scan_states(n_scans: int, substeps: int) -> ca.Function:
     scan = closed_loop_scan(substeps)
-    suffix = "" if substeps == STEPS_PER_SCAN else f"_{substeps}"
+    suffix = _suffix(substeps)
     loop = scan.mapaccum(f"tep_scan_loop{n_scans}{suffix}", n_scans, N_CARRIED)
     ins = [ca.MX.sym(scan.name_in(i), scan.size1_in(i), scan.size2_in(i) * (1 if i < N_CARRIED else n_scans))
            for i in range(scan.n_in())]
