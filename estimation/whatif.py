@@ -175,7 +175,10 @@ def batched_paths(start: PlantState, controller: np.ndarray, setpoints: np.ndarr
                   step_s: float = SHADOW_STEP_S) -> list[ShadowPath | None]:
     """The shadow under each action from one start (None where the action is a shutdown):
     one shadow, its inputs built once for the whole horizon, each copy run through the
-    same compiled loops (an hour of scans per call) until it trips."""
+    same compiled loops (an hour of scans per call) until it trips. Its own loop over the
+    compiled calls, not ``ClosedLoopSimulator.run`` per copy: recording every copy's whole
+    scan record made a batch of 16 no faster than 16 separate rollouts (494 against 438 ms
+    for this loop, measured interleaved)."""
     stride = shadow_stride(step_s)
     n_scans = int(round(horizon_h / SCAN_H))
     plans = [_plan(a, controller, setpoints, start.step, n_scans) for a in actions]
