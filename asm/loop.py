@@ -33,10 +33,11 @@ from estimation.residuals import GUARD_H, WINDOW_H, ResidualMonitor
 from estimation.whatif import Outcome, shadow_loop, state_from_estimate
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
+from tep_casadi.faults import HeldFaults
 from tep_casadi.regulatory.actions import Action, ShutdownAction, apply, later_steps
 from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN, ClosedLoopSimulator, ScanRecord
 from tep_casadi.regulatory.setpoints import SetpointChange
-from tep_casadi.simulator import PlantState
+from tep_casadi.simulator import NonFiniteStateError, PlantState
 
 
 MAX_STRETCH_SCANS = 100  # one compiled call at most (1 h): an alarm's invocation discards the rest
@@ -54,6 +55,9 @@ class ShadowSource(Protocol):
     def held_disturbances(self) -> np.ndarray | None:
         """The disturbance signals the shadow holds from now on (None: nominal)."""
 
+    def held_faults(self) -> HeldFaults:
+        """Instrument and valve faults the shadow holds from now on (none: sound)."""
+
 
 class EstimatedStart:
     """The operator's start: the EKF's estimate at the scan rate, its inferred
@@ -62,6 +66,7 @@ class EstimatedStart:
     def __init__(self, sim: ClosedLoopSimulator) -> None:
         self._ekf = PlantEKF()
         self._est = self._ekf.estimate()
+        self.restarts = 0  # filter restarts after a breakdown
         self._gas_due, self._product_due = sim.plant.gas_due, sim.plant.product_due
         self._step, self._y = sim.step, sim.measurement
         self._xmv = np.array(tags.XMV.base_vector())
@@ -69,7 +74,17 @@ class EstimatedStart:
     def observe(self, rec: ScanRecord) -> None:
         self._xmv = rec.xmv[-1].copy()
         self._step, self._y = int(rec.steps[-1]), rec.y[-1]
-        self._est = filter_record(self._ekf, rec.steps, rec.y, rec.xmv, self._gas_due, self._product_due)[-1]
+        try:
+            est = filter_record(self._ekf, rec.steps, rec.y, rec.xmv, self._gas_due, self._product_due)[-1]
+            ok = bool(np.all(np.isfinite(est.x)))
+        except np.linalg.LinAlgError:  # a measurement the model cannot explain broke the update
+            ok = False
+        if ok:
+            self._est = est
+        else:  # restart the filter at its last good state, as an operator restarts an estimator
+            self.restarts += 1
+            self._ekf = PlantEKF(x0=self._est.x)
+            self._est = self._ekf.estimate()
 
     def snapshot(self) -> Callable[[], PlantState]:
         est, step, y, xmv = self._est, self._step, self._y, self._xmv
@@ -77,6 +92,9 @@ class EstimatedStart:
 
     def held_disturbances(self) -> np.ndarray:
         return self._est.disturbance_vector()
+
+    def held_faults(self) -> HeldFaults:
+        return HeldFaults()  # the operator's model assumes sound instruments
 
 
 class AttemptEntry(TypedDict, total=False):
@@ -147,23 +165,32 @@ def _scan_ends(rec: ScanRecord) -> tuple[np.ndarray, np.ndarray]:
 
 def _action_path(start: PlantState, controller: np.ndarray, setpoints: np.ndarray, action: Action,
                  latency_h: float, horizon_h: float, w: np.ndarray | None,
-                 step_s: float) -> tuple[np.ndarray, np.ndarray]:
+                 step_s: float, faults: HeldFaults = HeldFaults()) -> tuple[np.ndarray, np.ndarray]:
     """The shadow under ``action`` applied after the decision latency: what the layer expects."""
-    loop = shadow_loop(start, controller, setpoints, horizon_h, w, step_s)
-    first = loop.run(int(round(latency_h / SCAN_H)))
+    loop = shadow_loop(start, controller, setpoints, horizon_h, w, step_s, faults)
+    try:
+        first = loop.run(int(round(latency_h / SCAN_H)))
+    except NonFiniteStateError:
+        return np.empty(0), np.empty((0, len(tags.XMEAS)))
     current = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
     later = later_steps(action, current, loop.time_h)
     if apply(action, loop):
         return np.empty(0), np.empty((0, len(tags.XMEAS)))
-    rest = loop.run(int(round((horizon_h - latency_h) / SCAN_H)), later)
+    try:
+        rest = loop.run(int(round((horizon_h - latency_h) / SCAN_H)), later)
+    except NonFiniteStateError:  # the expectation stops where the shadow diverged
+        return _scan_ends(first)
     return _scan_ends(ScanRecord.concat([first, rest]))
 
 
 def _nominal(snap: _Snapshot, times_h: np.ndarray, step_s: float) -> np.ndarray | None:
     """The nominal model (no disturbance, no noise) from the window's start, at ``times_h``."""
     span = float(times_h[-1] - snap.time_h)
-    rec = shadow_loop(snap.start(), snap.controller, snap.setpoints, span + SCAN_H, None, step_s).run(
-        int(round(span / SCAN_H)))
+    try:
+        rec = shadow_loop(snap.start(), snap.controller, snap.setpoints, span + SCAN_H, None, step_s).run(
+            int(round(span / SCAN_H)))
+    except NonFiniteStateError:  # the estimate left the model's region: no comparison to show
+        return None
     t, y = _scan_ends(rec)
     if t.size < times_h.size:  # the nominal model tripped inside the window
         return None
@@ -280,8 +307,9 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
         start = source.snapshot()()
         w_now = source.held_disturbances()
         context = ShadowContext(start, controller, sim.setpoints.copy(), w_now, v_state, active, now,
-                                settings.shadow_step_s)
+                                settings.shadow_step_s, source.held_faults())
         rollout = context.predictor(settings.horizon_h)
+        batch = context.batch_predictor(settings.horizon_h)
         held = rollout(None)
 
         def shadow(action: Action | None) -> Outcome:
@@ -304,7 +332,7 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
             "shadow": context.as_dict(), "attempts": []}
         reply: Reply | None = None
         for _attempt in range(2):  # the proposal and one revision
-            reply = supervisor.propose(Request(summ, now, shadow, reasons, reply))
+            reply = supervisor.propose(Request(summ, now, shadow, reasons, reply, batch))
             record: AttemptEntry = {"proposal": reply.text}
             proposal = None
             if reply.fault is not None:  # the supervisor could not decide: hold, and say why
@@ -334,7 +362,7 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
                     pending = (effective_at(policy, now), proposal.action)
                     if not isinstance(proposal.action, ShutdownAction):
                         path = _action_path(start, controller, sim.setpoints, proposal.action, policy.latency_h,
-                                            settings.horizon_h, w_now, settings.shadow_step_s)
+                                            settings.horizon_h, w_now, settings.shadow_step_s, context.faults)
                         taken.append(_Taken(now, proposal.action.model_dump(mode="json"), *path))
                 break
             rejected += 1

@@ -89,6 +89,19 @@ def _sensitivity_lines(configuration: Configuration) -> list[str]:
     return render_text(sensitivity_table(configuration), threshold=SENSITIVITY_THRESHOLD).splitlines()
 
 
+# What an operator knows of the instruments in general (never which one fails, or when):
+# the failure modes of alarm-management practice (EEMUA 191; ISA-18.2) and the evidence the
+# summary carries for them.
+INSTRUMENTS_NOTE = (
+    "Any transmitter can fail: read with a constant offset (bias), drift slowly away from the true value, or "
+    "freeze at its last reading (a frozen continuous reading shows no noise); any control valve can stick and stop "
+    "following its command, which the regulatory layer keeps issuing. Loops, overrides and alarms act on the "
+    "readings, while the interlocks act on the true process. Evidence: the consistency residuals (measurement "
+    "against the nominal model, in standard deviations), the comparison with the nominal model, readings that "
+    "disagree with the rest of the plant, and continuous readings listed as flat-lined in the summary. A loop whose "
+    "transmitter reads low can be compensated through its set-point.")
+
+
 def part_b_document(configuration: Configuration = BASELINE,
                     validator: ValidatorSettings = ValidatorSettings()) -> dict:
     """Part B as data (``tep-asm describe --json``); ``part_b_text`` renders it."""
@@ -128,6 +141,7 @@ def part_b_document(configuration: Configuration = BASELINE,
                       "temperature_margin_floor_c": validator.temperature_margin_floor_c,
                       "rejects": "out of range, move above max_move, inside cooldown, budget spent, "
                                  "or predicted to trip or to erode a margin below its floor"},
+        "instruments": INSTRUMENTS_NOTE,
         "diagnoses": [d.value for d in Diagnosis],
         "what_if": ("what_if(action): the nominal closed loop from the current estimated state under the action "
                     f"for {validator.horizon_h:g} h; returns within_constraints, time_to_trip_h, trip_reason, "
@@ -155,6 +169,7 @@ def part_b_text(doc: dict) -> str:
            "## Procedures", *_rows(doc["procedures"]), "",
            "## Actions (exactly one per answer)", *(f"- {a}" for a in doc["actions"]), "",
            "## Validator", *(f"- {k}: {v}" for k, v in doc["validator"].items()), "",
+           "## Instruments and valves", doc["instruments"], "",
            "## Diagnosis vocabulary", ", ".join(doc["diagnoses"]), "",
            "## What-if tool", doc["what_if"], "",
            "## Sensitivity of the nominal model", *doc["sensitivity"]]

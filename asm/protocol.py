@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
-from typing import Callable, Protocol
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -21,7 +21,8 @@ from asm.interface import Reason
 from asm.summary import Summary
 from asm.transcript import Transcript
 from asm.validator import ValidatorState
-from estimation.whatif import KERNEL_STEP_S, Outcome, predict
+from estimation.whatif import KERNEL_STEP_S, Outcome, predict, roll_out_batch
+from tep_casadi.faults import HeldFault, HeldFaults
 from tep_casadi.plant import Trip
 from tep_casadi.regulatory.actions import Action
 from tep_casadi.simulator import PlantState
@@ -45,6 +46,9 @@ class Request:
     what_if: Callable[[Action | None], Outcome]
     rejected: tuple[Reason, ...] = ()
     previous: "Reply | None" = None
+    # the what-if for many actions in one batched call (a model-based supervisor's search);
+    # the same shadow as ``what_if``, never consulted by the validator
+    what_if_many: Callable[[Sequence[Action | None]], list[Outcome]] | None = None
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,7 @@ class ShadowContext:
     active: dict[str, bool]
     time_h: float
     step_s: float = KERNEL_STEP_S  # the shadow's RK4 step
+    faults: HeldFaults = HeldFaults()  # instrument and valve faults the shadow holds (the oracle's)
 
     def as_dict(self) -> dict:
         st = self.start
@@ -89,7 +94,9 @@ class ShadowContext:
                 "validator": {"last_move_h": dict(self.validator.last_move_h), "accepted": self.validator.accepted},
                 "active": {k: bool(v) for k, v in self.active.items()},
                 # the step only when it is not the kernel's: a log at 1.8 s reads as before
-                **({} if self.step_s == KERNEL_STEP_S else {"step_s": self.step_s})}
+                **({} if self.step_s == KERNEL_STEP_S else {"step_s": self.step_s}),
+                # held faults only when there are any: a log without them reads as before
+                **({"faults": [f.as_dict() for f in self.faults.faults]} if self.faults else {})}
 
     @classmethod
     def from_dict(cls, d: dict) -> "ShadowContext":
@@ -99,9 +106,16 @@ class ShadowContext:
         v = d["validator"]
         return cls(start, arr("controller"), arr("setpoints"), None if d["w_held"] is None else arr("w_held"),
                    ValidatorState(dict(v["last_move_h"]), int(v["accepted"])), dict(d["active"]), float(d["time_h"]),
-                   float(d.get("step_s", KERNEL_STEP_S)))  # logs before the step was a setting: 1.8 s
+                   float(d.get("step_s", KERNEL_STEP_S)),  # logs before the step was a setting: 1.8 s
+                   HeldFaults(tuple(HeldFault.from_dict(f) for f in d.get("faults", ()))))
 
     def predictor(self, horizon_h: float) -> Callable[[Action | None], Outcome]:
         """The shadow from this start over ``horizon_h``."""
         return lambda action: predict(self.start, self.controller, self.setpoints, action, horizon_h, self.w_held,
-                                      self.step_s)
+                                      self.step_s, self.faults)
+
+    def batch_predictor(self, horizon_h: float) -> Callable[[Sequence[Action | None]], list[Outcome]]:
+        """The same shadow for many actions in one batched call (``roll_out_batch``: bit
+        for bit what ``predictor`` gives each alone)."""
+        return lambda actions: roll_out_batch(self.start, self.controller, self.setpoints, list(actions), horizon_h,
+                                              self.w_held, self.step_s, self.faults)

@@ -223,6 +223,7 @@ class SummaryDocument(TypedDict):
     recent_actions: NotRequired[list[RecentActionEntry]]
     projection_if_held: NotRequired[HeldProjection | None]
     residuals_over_2_sigma: NotRequired[dict[str, ResidualEntry]]
+    flat_lined_readings: NotRequired[list[str]]  # continuous readings with no change at all: only when any
     trends_per_h: NotRequired[dict[str, TrendEntry]]
     measured_vs_nominal: NotRequired[dict[str, NominalDeviation]]
 
@@ -235,6 +236,19 @@ def _round(x: float, digits: int = 4) -> float | None:
 
 def _col(inp: SummaryInputs, name: str) -> np.ndarray:
     return inp.xmeas[:, tags.XMEAS.index(name)]
+
+
+FLAT_WINDOW_H = 0.25  # a continuous transmitter's noise changes every reading; a quarter-hour unchanged is a freeze
+CONTINUOUS = tags.XMEAS.names[:22]  # XMEAS 1-22; the analyzers hold each sample by design
+
+
+def flat_lined(inp: SummaryInputs) -> list[str]:
+    """Continuous readings that have not changed at all over the last quarter hour
+    (flat-line detection, an instrument check of alarm-management practice)."""
+    recent = inp.time_h >= inp.time_h[-1] - FLAT_WINDOW_H + 1e-9
+    if recent.sum() < 3 or inp.time_h[-1] - inp.time_h[0] < FLAT_WINDOW_H - 1e-9:
+        return []
+    return [n for n in CONTINUOUS if np.ptp(_col(inp, n)[recent]) == 0.0]
 
 
 def _fields(inp: SummaryInputs) -> dict[Tier, dict]:
@@ -279,6 +293,9 @@ def _fields(inp: SummaryInputs) -> dict[Tier, dict]:
         "projection_if_held": proj}
     flagged = {k: {"z": _round(z, 3), "unit": u} for k, (z, u) in sorted(inp.residuals.items()) if abs(z) > 2.0}
     out[Tier.RESIDUALS] = {"residuals_over_2_sigma": flagged}
+    flat = flat_lined(inp)
+    if flat:  # a first-suite summary never has one (every continuous reading carries noise)
+        out[Tier.RESIDUALS]["flat_lined_readings"] = flat
     out[Tier.TRENDS] = {"trends_per_h": {n: {"slope": _round(trends[n].slope_per_h, 3),
                                              "stderr": _round(trends[n].stderr_per_h, 2),
                                              "unit": tags.XMEAS[n].unit} for n in TRENDED}}

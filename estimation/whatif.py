@@ -19,13 +19,14 @@ import numpy as np
 from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
+from tep_casadi.faults import HeldFaults
 from tep_casadi.regulatory.actions import Action, apply, later_steps
-from tep_casadi.regulatory.closed_loop import (SCAN_H, SCAN_LOOP_SIZES, STEPS_PER_SCAN, ClosedLoopSimulator,
+from tep_casadi.regulatory.closed_loop import (SCAN_H, STEPS_PER_SCAN, ClosedLoopSimulator,
                                                ScanRecord, activated)
 from tep_casadi.regulatory.setpoints import SetpointChange
 from tep_casadi.regulatory.controller import Configuration
 from tep_casadi.plant import Trip
-from tep_casadi.simulator import SHADOW_STRIDES, PlantSimulator, PlantState
+from tep_casadi.simulator import SHADOW_STRIDES, NonFiniteStateError, PlantSimulator, PlantState
 
 # Hard limits as margins (limit - value, or value - limit), in the limit's unit
 HARD_MARGINS = {
@@ -39,6 +40,10 @@ HARD_MARGINS = {
     "stripper_level_low": ("stripper_liquid_volume", k.TRIP_STRIPPER_VOLUME_M3[0], -1),
 }
 DEFAULT_HORIZON_H = 6.0
+# A shadow whose integration leaves the finite numbers (an estimate far outside the
+# model's valid region, as a faulted measurement can make it) predicts nothing; it is
+# reported as a failure at the last finite point, so the validator treats it as a trip.
+DIVERGED = "shadow_diverged"
 KERNEL_STEP_S = STEP_H * 3600.0  # the true plant's RK4 step, always
 # The shadow's RK4 step unless a caller chooses another: a model setting, measured against
 # the kernel's step over a campaign's logged starts (docs/estimation.md, "The shadow's step").
@@ -102,8 +107,17 @@ def roll_out(loop: ClosedLoopSimulator, action: Action | None, horizon_h: float)
             s = loop.state
             return Outcome(True, None, None, margins(s.true[None, :]), float(s.true[tags.TRUE_OUTPUTS.index(
                 "product_g_true")]), shutdown_ordered=True)
-    rec = loop.run(int(round(horizon_h / (20 * STEP_H))), later)
+    try:
+        rec = loop.run(int(round(horizon_h / (20 * STEP_H))), later)
+    except NonFiniteStateError:
+        return diverged(loop.state, start)
     return outcome(loop, rec, start)
+
+
+def diverged(last: PlantState, start_step: int) -> Outcome:
+    """The outcome of a shadow that left the finite numbers after ``last``."""
+    return Outcome(False, round((last.step - start_step) * STEP_H, 6), DIVERGED, margins(last.true[None, :]),
+                   float("nan"))
 
 
 @dataclass(frozen=True)
@@ -151,13 +165,14 @@ def _plan(action: Action | None, controller: np.ndarray, setpoints: np.ndarray, 
 
 def roll_out_batch(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
                    actions: Sequence[Action | None], horizon_h: float = DEFAULT_HORIZON_H,
-                   w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S) -> list[Outcome]:
+                   w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S,
+                   faults: HeldFaults = HeldFaults()) -> list[Outcome]:
     """``predict`` for many actions from one start, in one call: one shadow, its inputs
     built once for the whole horizon, each copy run through the same compiled loops
     (an hour of scans per call) until it trips. Bit for bit what ``predict`` gives each
     action alone (tests/test_fused.py). CasADi's ``map`` over the copies was measured
     slower here (docs/benchmark.md, "Batched rollouts") and cannot drop a copy that trips."""
-    return roll_out_horizons(start, controller, setpoints, actions, (horizon_h,), w_held, step_s)[0]
+    return roll_out_horizons(start, controller, setpoints, actions, (horizon_h,), w_held, step_s, faults)[0]
 
 
 @dataclass(frozen=True)
@@ -168,11 +183,11 @@ class ShadowPath:
     true: np.ndarray
     codes: np.ndarray
     stride: int
-
+    diverged: bool = False  # the integration left the finite numbers after the last row
 
 def batched_paths(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
                   actions: Sequence[Action | None], horizon_h: float, w_held: np.ndarray | None = None,
-                  step_s: float = SHADOW_STEP_S) -> list[ShadowPath | None]:
+                  step_s: float = SHADOW_STEP_S, faults: HeldFaults = HeldFaults()) -> list[ShadowPath | None]:
     """The shadow under each action from one start (None where the action is a shutdown):
     one shadow, its inputs built once for the whole horizon, each copy run through the
     same compiled loops (an hour of scans per call) until it trips. Its own loop over the
@@ -182,13 +197,14 @@ def batched_paths(start: PlantState, controller: np.ndarray, setpoints: np.ndarr
     stride = shadow_stride(step_s)
     n_scans = int(round(horizon_h / SCAN_H))
     plans = [_plan(a, controller, setpoints, start.step, n_scans) for a in actions]
-    loop = shadow_loop(start, controller, setpoints, n_scans * SCAN_H, w_held, step_s)
+    loop = shadow_loop(start, controller, setpoints, n_scans * SCAN_H, w_held, step_s, faults)
     per_scan = STEPS_PER_SCAN // stride
     chunks, step, done = [], start.step, 0
-    while done < n_scans:  # the shared per-call inputs: sizes, analyzer news, plant inputs
-        n = next(c for c in SCAN_LOOP_SIZES if c <= n_scans - done)
+    while done < n_scans:  # the shared per-call inputs: sizes, analyzer news, plant and fault-layer inputs
+        n = loop._scans_per_call(step // STEPS_PER_SCAN, n_scans - done)
         gas_new, prod_new = loop._analyzer_news(step + STEPS_PER_SCAN * np.arange(n))
-        chunks.append((n, done, step, gas_new[:, None], prod_new[:, None], loop.plant.model_inputs(step, n * per_scan)))
+        exo = loop.plant.model_inputs(step, n * per_scan) + loop._fault_args(step // STEPS_PER_SCAN, n, start)
+        chunks.append((n, done, step, gas_new[:, None], prod_new[:, None], exo))
         step += n * STEPS_PER_SCAN
         done += n
     paths: list[ShadowPath | None] = []
@@ -197,12 +213,13 @@ def batched_paths(start: PlantState, controller: np.ndarray, setpoints: np.ndarr
             paths.append(None)
             continue
         carried = (start.x, start.vcv, start.an_held, start.an_sample, 0.0, plan.controller, start.y)
-        trues, codes = [], []
+        trues, codes = [np.empty((0, start.true.size))], [np.zeros(0)]
+        diverged_here = False
         for n, first, step, gas_new, prod_new, exo in chunks:
             res = loop._loop(n)(*carried, plan.setpoints[first:first + n], np.zeros((n, 2)), gas_new, prod_new, *exo)
             if not np.all(np.isfinite(res[0])):
-                raise RuntimeError(f"shadow became non-finite between t = {step * STEP_H:.4f} h and "
-                                   f"{(step + n * STEPS_PER_SCAN) * STEP_H:.4f} h")
+                diverged_here = True
+                break
             code = res[8][:, 0]
             hit = np.flatnonzero(code > 0)
             k = code.size if hit.size == 0 else int(hit[0]) + 1
@@ -212,17 +229,18 @@ def batched_paths(start: PlantState, controller: np.ndarray, setpoints: np.ndarr
                 break  # a tripped shadow is not stepped further
             carried = (res[0][-1].copy(), res[1][-1].copy(), res[2][-1].copy(), res[3][-1].copy(), 0.0,
                        res[5][-1].copy(), res[7][-1].copy())
-        paths.append(ShadowPath(np.concatenate(trues), np.concatenate(codes), stride))
+        paths.append(ShadowPath(np.concatenate(trues), np.concatenate(codes), stride, diverged_here))
     return paths
 
 
 def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
                       actions: Sequence[Action | None], horizons_h: Sequence[float],
-                      w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S) -> list[list[Outcome]]:
+                      w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S,
+                      faults: HeldFaults = HeldFaults()) -> list[list[Outcome]]:
     """``roll_out_batch`` at several horizons at once (outcomes[h][a]): the shadow is
     deterministic and does not depend on its horizon, so a shorter horizon's rollout is
     the first part of the longest one, which alone is run."""
-    paths = batched_paths(start, controller, setpoints, actions, max(horizons_h), w_held, step_s)
+    paths = batched_paths(start, controller, setpoints, actions, max(horizons_h), w_held, step_s, faults)
     g = tags.TRUE_OUTPUTS.index("product_g_true")
     out: list[list[Outcome]] = []
     for h in horizons_h:
@@ -235,6 +253,10 @@ def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.n
                 continue
             code = path.codes[:rows]
             hit = np.flatnonzero(code > 0)
+            if path.diverged and hit.size == 0 and rows > code.size:  # the horizon reaches the divergence
+                row.append(Outcome(False, round(path.stride * code.size * STEP_H, 6), DIVERGED,
+                                   margins(path.true if code.size else start.true[None, :]), float("nan")))
+                continue
             take = code.size if hit.size == 0 else int(hit[0]) + 1
             true = path.true[:take]
             trip = Trip(int(code[take - 1]))
@@ -247,20 +269,24 @@ def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.n
 
 
 def shadow_loop(start: PlantState, controller: np.ndarray, setpoints: np.ndarray, horizon_h: float,
-                w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S) -> ClosedLoopSimulator:
+                w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S,
+                faults: HeldFaults = HeldFaults()) -> ClosedLoopSimulator:
     """The regulatory layer (its own exact state) around a shadow plant from ``start``,
-    integrating with an RK4 step of ``step_s``."""
+    integrating with an RK4 step of ``step_s``; ``faults``: instrument and valve faults
+    the shadow knows of, held from its start (none: sound instruments)."""
     shadow = PlantSimulator.shadow(start, horizon_h, w_held, stride=shadow_stride(step_s))
+    schedule, held = faults.schedule(start.time_h)
     return ClosedLoopSimulator(horizon_h=horizon_h, configuration=Configuration(False, False), setpoints=setpoints,
-                               plant=shadow, controller=controller)
+                               plant=shadow, controller=controller, faults=schedule, fault_held=held)
 
 
 def predict(estimate: PlantState, controller: np.ndarray, setpoints: np.ndarray, action: Action | None,
             horizon_h: float = DEFAULT_HORIZON_H, w_held: np.ndarray | None = None,
-            step_s: float = SHADOW_STEP_S) -> Outcome:
+            step_s: float = SHADOW_STEP_S, faults: HeldFaults = HeldFaults()) -> Outcome:
     """The nominal closed loop from ``estimate`` (disturbances held at ``w_held``; None =
-    nominal) under ``action`` for ``horizon_h`` hours."""
-    return roll_out(shadow_loop(estimate, controller, setpoints, horizon_h, w_held, step_s), action, horizon_h)
+    nominal; ``faults`` held) under ``action`` for ``horizon_h`` hours."""
+    return roll_out(shadow_loop(estimate, controller, setpoints, horizon_h, w_held, step_s, faults), action,
+                    horizon_h)
 
 
 def state_from_estimate(est, step: int, y_now: np.ndarray, xmv_now: np.ndarray) -> PlantState:

@@ -13,6 +13,16 @@ Why 2 and 1 mol%: the product analyzer's noise is 0.5 mol% per sample (xns(40)),
 well-regulated grade wanders about +-0.9 mol% in hourly means (reference, base case,
 docs/regulatory_runs.md); an 8-h mean within 1 mol% is tracking, a 2-mol% offset is a
 grade no longer on target by four analyzer standard deviations.
+
+The second suite's scenarios carry an endpoint (``scenarios.model.Endpoint``) and two
+rules instead (docs/benchmark.md, "Suite v2"):
+
+* discriminating: on every seed the reference controller fails the scenario's endpoint;
+* solvable: on every seed the search oracle (``search-oracle``: every admissible action
+  rolled out from the true state, ``asm.search``) meets it.
+
+The oracle's episodes can be taken from a campaign of ``search-oracle`` on the same
+suite (``--oracle-campaign``: its manifest's suite hash must match) instead of re-run.
 """
 
 from __future__ import annotations
@@ -22,9 +32,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from scenarios.campaign import BENCHMARK, run_episodes, worker_pool
-from scenarios.configs import BASELINE_CONFIG, REFERENCE_CONFIG
+from scenarios.configs import BASELINE_CONFIG, REFERENCE_CONFIG, config
 from scenarios.episode import EpisodeResult
-from scenarios.model import CampaignError, Scenario, ScenarioClass, load_suite
+from scenarios.model import CampaignError, Scenario, ScenarioClass, Suite, load_suite
+
+ORACLE_CONFIG = "search-oracle"
 
 Q_MISS_MOL_PCT = 2.0
 Q_TRACK_MOL_PCT = 1.0
@@ -37,10 +49,25 @@ class Verdict:
     reference: tuple[EpisodeResult, ...]
     consistent: bool
     why: str
+    oracle: tuple[EpisodeResult, ...] = ()  # second suite: the search oracle's episodes
 
 
-def judge(scenario: Scenario, baseline: list[EpisodeResult], reference: list[EpisodeResult]) -> Verdict:
+def judge(scenario: Scenario, baseline: list[EpisodeResult], reference: list[EpisodeResult],
+          oracle: list[EpisodeResult] = ()) -> Verdict:
     cls = scenario.scenario_class
+    if scenario.endpoint is not None:
+        if len(oracle) != len(reference):
+            raise CampaignError(f"scenario {scenario.id}: the search oracle's episodes are missing")
+        held = [r.seed for r in reference if r.endpoint_met]
+        missed = [o.seed for o in oracle if not o.endpoint_met]
+        why = []
+        if held:
+            why.append(f"not discriminating: the reference meets the {scenario.endpoint.value} endpoint on seeds {held}")
+        if missed:
+            why.append(f"not solvable: the search oracle misses it on seeds {missed}")
+        return Verdict(scenario, tuple(baseline), tuple(reference), not why,
+                       "; ".join(why) or "the reference fails and the search oracle meets the endpoint, every seed",
+                       tuple(oracle))
     if cls is ScenarioClass.NO_INTERVENTION:
         bad = [b.seed for b in baseline if not b.success]
         why = "baseline holds 48 h on every seed" if not bad else f"baseline trips on seeds {bad}"
@@ -60,13 +87,38 @@ def judge(scenario: Scenario, baseline: list[EpisodeResult], reference: list[Epi
     return Verdict(scenario, tuple(baseline), tuple(reference), not bad, why)
 
 
-def calibrate(suite_path: Path = BENCHMARK, workers: int = 2, executor: Executor | None = None) -> list[Verdict]:
+def _oracle_results(suite: Suite, campaign: Path) -> dict[tuple[str, int, str], EpisodeResult]:
+    """The search oracle's episodes from a campaign of it on ``suite``."""
+    from scenarios.campaign import CampaignManifest
+
+    try:
+        manifest = CampaignManifest.model_validate_json((campaign / "manifest.json").read_text())
+        lines = (campaign / "episodes.jsonl").read_text().splitlines()
+    except (OSError, ValueError) as exc:
+        raise CampaignError(f"--oracle-campaign {campaign}: not a readable campaign ({exc})") from None
+    if manifest.config != ORACLE_CONFIG or manifest.suite_sha256 != suite.sha256():
+        raise CampaignError(f"--oracle-campaign {campaign}: a {manifest.config} campaign of suite hash "
+                            f"{manifest.suite_sha256[:12]}, not {ORACLE_CONFIG} on {suite.name} ({suite.sha256()[:12]})")
+    out = {}
+    for line in lines:
+        r = EpisodeResult.model_validate_json(line)
+        out[(r.scenario, r.seed, r.config)] = r
+    return out
+
+
+def calibrate(suite_path: Path = BENCHMARK, workers: int = 2, executor: Executor | None = None,
+              oracle_campaign: Path | None = None) -> list[Verdict]:
     if workers < 1:
         raise CampaignError(f"--workers must be at least 1, not {workers}")
     suite = load_suite(suite_path)
-    jobs = [(s, seed, cfg) for s in suite.scenarios for seed in suite.seeds 
+    jobs = [(s, seed, cfg) for s in suite.scenarios for seed in suite.seeds
             for cfg in (BASELINE_CONFIG, REFERENCE_CONFIG)]
     results: dict[tuple[str, int, str], EpisodeResult] = {}
+    if oracle_campaign is not None:
+        results.update(_oracle_results(suite, Path(oracle_campaign)))
+    oracle = config(ORACLE_CONFIG)
+    jobs += [(s, seed, oracle) for s in suite.scenarios if s.endpoint is not None for seed in suite.seeds
+             if (s.id, seed, ORACLE_CONFIG) not in results]
     own = executor is None
     ex = executor or worker_pool(workers)
     try:
@@ -75,18 +127,24 @@ def calibrate(suite_path: Path = BENCHMARK, workers: int = 2, executor: Executor
         if own:
             ex.shutdown()
     return [judge(s, [results[(s.id, seed, BASELINE_CONFIG.label)] for seed in suite.seeds],
-                  [results[(s.id, seed, REFERENCE_CONFIG.label)] for seed in suite.seeds]) for s in suite.scenarios]
+                  [results[(s.id, seed, REFERENCE_CONFIG.label)] for seed in suite.seeds],
+                  [results[(s.id, seed, ORACLE_CONFIG)] for seed in suite.seeds] if s.endpoint is not None else [])
+            for s in suite.scenarios]
 
 
 def _cell(r: EpisodeResult) -> str:
     if r.trip:
         return f"trip {r.time_to_trip_h:.1f} h"
+    if r.endpoint_met is not None and not r.endpoint_met:
+        return "ok, not restored" if r.shutdown_ordered is False else "shutdown"
     if r.scenario_class == "Q" and r.grade_offset_mol_pct is not None:
         return f"ok, offset {r.grade_offset_mol_pct:.1f}"
     return f"ok, Pmax {r.peak_reactor_pressure_kpa:.0f}"
 
 
 def table(verdicts: list[Verdict]) -> str:
+    if any(v.oracle for v in verdicts):
+        return _table_v2(verdicts)
     seeds = [r.seed for r in verdicts[0].baseline]
     head = ["scenario", "class"] + [f"baseline s{s}" for s in seeds] + [f"reference s{s}" for s in seeds] + ["consistent"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
@@ -97,4 +155,24 @@ def table(verdicts: list[Verdict]) -> str:
     n_ok = sum(v.consistent for v in verdicts)
     lines.append("")
     lines.append(f"{n_ok}/{len(verdicts)} class-consistent")
+    return "\n".join(lines)
+
+
+def _table_v2(verdicts: list[Verdict]) -> str:
+    """The second suite's table: reference and search oracle per seed, then the rules."""
+    seeds = [r.seed for r in verdicts[0].reference]
+    head = (["scenario", "class", "endpoint"] + [f"reference s{s}" for s in seeds] + [f"search-oracle s{s}" for s in seeds]
+            + ["discriminating", "solvable"])
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for v in verdicts:
+        ep = v.scenario.endpoint.value if v.scenario.endpoint else "class rule"
+        disc = all(not r.endpoint_met for r in v.reference) if v.oracle else v.consistent
+        solv = all(o.endpoint_met for o in v.oracle) if v.oracle else v.consistent
+        cells = ([v.scenario.id, v.scenario.scenario_class.value, ep] + [_cell(r) for r in v.reference]
+                 + ([_cell(o) for o in v.oracle] or ["-"] * len(seeds))
+                 + ["yes" if disc else "NO", "yes" if solv else "NO"])
+        lines.append("| " + " | ".join(cells) + " |")
+    n_ok = sum(v.consistent for v in verdicts)
+    lines.append("")
+    lines.append(f"{n_ok}/{len(verdicts)} discriminating and solvable")
     return "\n".join(lines)

@@ -35,7 +35,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from scenarios.calibrate import calibrate, table
 
     t0 = time.perf_counter()
-    verdicts = calibrate(Path(args.suite), workers=args.workers)
+    verdicts = calibrate(Path(args.suite), workers=args.workers,
+                         oracle_campaign=None if args.oracle_campaign is None else Path(args.oracle_campaign))
     wall = time.perf_counter() - t0
     if args.json:
         print(json.dumps({"consistent": sum(v.consistent for v in verdicts), "scenarios": len(verdicts),
@@ -43,10 +44,13 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
                           "verdicts": [{"scenario": v.scenario.id, "class": v.scenario.scenario_class.value,
                                         "consistent": v.consistent, "why": v.why,
                                         "baseline": [r.model_dump(by_alias=True) for r in v.baseline],
-                                        "reference": [r.model_dump(by_alias=True) for r in v.reference]} for v in verdicts]}))
+                                        "reference": [r.model_dump(by_alias=True) for r in v.reference],
+                                        "search_oracle": [r.model_dump(by_alias=True) for r in v.oracle]}
+                                       for v in verdicts]}))
     else:
         print(table(verdicts))
-        print(f"{len(verdicts) * 2 * len(verdicts[0].baseline)} episodes in {wall:.1f} s with {args.workers} workers")
+        n = sum(len(v.baseline) + len(v.reference) + len(v.oracle) for v in verdicts)
+        print(f"{n} episodes in {wall:.1f} s with {args.workers} workers")
     return 0 if all(v.consistent for v in verdicts) else 1
 
 
@@ -261,8 +265,11 @@ def build_parser() -> argparse.ArgumentParser:
     quick.add_argument("--suite", default=str(BENCHMARK), help="suite JSON (default: the frozen benchmark)")
     quick.add_argument("--unfrozen", action="store_true", help="run a suite that differs from the frozen manifest")
     quick.set_defaults(func=_cmd_quickstart)
-    cal = sub.add_parser("calibrate", help="run every (scenario, seed) under baseline and reference; check classes")
+    cal = sub.add_parser("calibrate", help="run every (scenario, seed) under baseline and reference (and the search "
+                                           "oracle for a second-suite scenario); check the membership rules")
     cal.add_argument("--suite", default=str(BENCHMARK), help="suite JSON (default: the frozen benchmark)")
+    cal.add_argument("--oracle-campaign", default=None,
+                     help="a search-oracle campaign of the same suite whose episodes stand for re-running it")
     cal.add_argument("--workers", type=int, default=2)
     cal.add_argument("--json", action="store_true")
     cal.set_defaults(func=_cmd_calibrate)

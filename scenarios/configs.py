@@ -40,6 +40,7 @@ class Supervision(str, Enum):
     NONE = "none"  # the regulatory layer alone
     SCRIPTED = "scripted"  # the rule table (asm.scripted)
     MODEL = "model"  # a language model (asm.llm), configured in asm/data/models.json
+    SEARCH = "search"  # every admissible action rolled out in the shadow (asm.search)
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,10 @@ BUILT_IN: tuple[Config, ...] = (
     _scripted("scripted-oracle", ValidatorMode.FULL, ShadowStart.ORACLE),
     _scripted("scripted-oracle-no-shadow", ValidatorMode.NO_SHADOW, ShadowStart.ORACLE),
     _scripted("scripted-oracle-no-validator", ValidatorMode.NO_VALIDATOR, ShadowStart.ORACLE),
+    # the top of the baseline ladder: the search supervisor over the baseline, its shadow
+    # (and the validator's) from the EKF estimate or from the true state
+    Config("search", Regulatory.BASELINE, Supervision.SEARCH, ValidatorMode.FULL, ShadowStart.EKF),
+    Config("search-oracle", Regulatory.BASELINE, Supervision.SEARCH, ValidatorMode.FULL, ShadowStart.ORACLE),
 )
 
 

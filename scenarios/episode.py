@@ -20,29 +20,39 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
 from asm.interface import Diagnosis
 from asm.invocation import InvocationPolicy
 from asm.loop import EstimatedStart, LoopRun, ShadowSource, run_loop
 from asm.protocol import ShadowStart, Supervisor
 from asm.scripted import ScriptedSupervisor
+from asm.search import SearchSupervisor
 from asm.transcript import model_usage
 from asm.validator import ValidatorSettings
 from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H, IdvEvent, IdvSchedule
+from tep_casadi.faults import HeldFaults
 from tep_casadi.files import atomic_savez, atomic_write
 from tep_casadi.regulatory.closed_loop import SCAN_H, ClosedLoopSimulator, ScanRecord
 from tep_casadi.regulatory.controller import Configuration
 from tep_casadi.simulator import PlantState
 
 from scenarios.configs import Config, ModelOptions, Supervision
-from scenarios.model import CampaignError, Scenario
+from scenarios.model import CampaignError, Endpoint, Scenario
 
 GRADE_WINDOW_H = 8.0  # the steady grade offset is judged over the last 8 h
 OFF_SPEC_MOL_PCT = 2.0  # product more than 2 mol% G from the commanded grade is off-spec
 TRAJECTORY_EVERY_STEPS = 200  # decimation of recorded trajectories: 0.1 h
+# Restoration (second suite): the production index (Ricker's Fp, 100 at 23 m3/h) averaged
+# over the last hour within 5 % of the commanded rate's. Why 5 %: the index wanders about
+# +-1 % hour to hour at the base case under the reference (its loop-8 trim), and Ricker's
+# own production-rate runs settle within 2-3 % of a new target inside 8 h; 5 % separates
+# "restored" from "still cut" (the smallest procedure cut is 25 %).
+RESTORE_BAND = 0.05
+RESTORE_WINDOW_H = 1.0
+LATER_RESULT_FIELDS = ("endpoint_met", "restored", "final_production_index", "lost_production_m3")
 
 # Operating limits of Downs and Vogel (1993) Table 5 ("normal operating limits"), whose
 # excursions are integrated: (true output or level, low, high).
@@ -93,6 +103,20 @@ class EpisodeResult(BaseModel):
     model_output_tokens: int | None = None
     model_cost_usd: float | None = None  # from the price table
     provider_cost_usd: float | None = None  # as the provider reported it, where it does
+    # second-suite scenarios only (an endpoint): written only when set, so a first-suite
+    # line is what it always was
+    endpoint_met: bool | None = None
+    restored: bool | None = None  # production index back within its band at the end
+    final_production_index: float | None = None  # mean over the last hour
+    lost_production_m3: float | None = None  # product short of the commanded rate, a trip's remainder included
+
+    @model_serializer(mode="wrap")
+    def _drop_unset_later_fields(self, handler):
+        doc = handler(self)
+        for key in LATER_RESULT_FIELDS:
+            if doc.get(key) is None:
+                doc.pop(key, None)
+        return doc
 
     def to_json(self) -> str:
         return self.model_dump_json(by_alias=True)
@@ -153,10 +177,29 @@ def endpoints(scenario: Scenario, rec: ScanRecord, horizon_h: float) -> dict:
     }
 
 
+def production_endpoints(scenario: Scenario, rec: ScanRecord, horizon_h: float, in_constraint: bool) -> dict:
+    """The second suite's production endpoints: the production index at the end against
+    its target, the product lost against the commanded rate, and the endpoint itself."""
+    from tep_casadi.regulatory.loops import PRODUCTION_INDEX_PER_M3H
+
+    target = PRODUCTION_INDEX_PER_M3H * scenario.production_rate
+    fp = rec.diagnostics[:, tags.CONTROLLER_DIAGNOSTICS.index("production_index")]
+    t = rec.scan_steps * STEP_H
+    short = np.maximum(target - fp, 0.0) / PRODUCTION_INDEX_PER_M3H  # m3/h short at each scan
+    lost = float(short.sum() * SCAN_H) + scenario.production_rate * max(horizon_h - rec.scan_steps.size * SCAN_H, 0.0)
+    last = fp[t >= horizon_h - RESTORE_WINDOW_H - 1e-9]
+    final = float(last.mean()) if in_constraint and last.size else None
+    restored = final is not None and abs(final - target) <= RESTORE_BAND * target
+    met = in_constraint and (restored or scenario.endpoint is Endpoint.IN_CONSTRAINT)
+    return {"endpoint_met": met, "restored": restored, "final_production_index": final,
+            "lost_production_m3": round(lost, 6)}
+
+
 def simulator_for(scenario: Scenario, seed: int, regulatory: Configuration, horizon_h: float) -> ClosedLoopSimulator:
     """The true plant of (scenario, seed) under ``regulatory``, production rate commanded."""
     schedule = IdvSchedule(tuple(IdvEvent(d.channel, d.magnitude, d.onset_h) for d in scenario.disturbances))
-    sim = ClosedLoopSimulator(schedule, horizon_h=horizon_h, configuration=regulatory, noise_seed=float(seed))
+    sim = ClosedLoopSimulator(schedule, horizon_h=horizon_h, configuration=regulatory, noise_seed=float(seed),
+                              faults=scenario.fault_schedule())
     sim.set_setpoint("production_rate", scenario.production_rate)
     return sim
 
@@ -180,6 +223,10 @@ class TrueStart:
     def held_disturbances(self) -> np.ndarray:
         return self._sim.plant.disturbances.signals(np.array([self._state.step]))[0, 0]
 
+    def held_faults(self) -> HeldFaults:
+        """The I/O faults in force now, as they stand (part of the true plant's state)."""
+        return self._sim.faults.held_at(self._state.time_h, self._sim.held_values)
+
 
 def _source(start: ShadowStart, sim: ClosedLoopSimulator) -> ShadowSource:
     return EstimatedStart(sim) if start is ShadowStart.EKF else TrueStart(sim)
@@ -190,6 +237,8 @@ def supervisor_for(config: Config, scenario: Scenario, seed: int, model: ModelOp
     its response cache and to the episode (for naming a cache miss)."""
     if config.supervision is Supervision.SCRIPTED:
         return ScriptedSupervisor()
+    if config.supervision is Supervision.SEARCH:
+        return SearchSupervisor()
     if config.supervision is Supervision.MODEL:
         from asm.llm.supervisor import LLMSupervisor  # the provider SDKs load only for model configurations
 
@@ -217,12 +266,14 @@ def _result(scenario: Scenario, seed: int, config: Config, sim: ClosedLoopSimula
             any_diagnosis_correct=(any(d in truth_tags for d in run.diagnoses)
                                    or (not run.diagnoses and final in truth_tags)),
             supervisor_faults=run.supervisor_faults, **({} if usage is None else usage.as_fields()))
+    later = {} if scenario.endpoint is None else production_endpoints(scenario, rec, horizon_h,
+                                                                       not trip and not shutdown)
     return EpisodeResult(
         scenario=scenario.id, scenario_class=scenario.scenario_class.value, seed=seed, config=config.label,
         success=not trip and not shutdown, trip=trip, trip_reason=state.trip.reason,
         time_to_trip_h=round(state.trip_step * STEP_H, 6) if trip else None, shutdown_ordered=shutdown,
         hours_simulated=round(state.time_h, 6), wall_s=round(time.perf_counter() - t0, 4),
-        **scoring, **endpoints(scenario, rec, horizon_h),
+        **scoring, **endpoints(scenario, rec, horizon_h), **later,
     )
 
 

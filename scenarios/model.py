@@ -1,9 +1,12 @@
-"""Scenarios as data: the typed, validated form of the benchmark suite's JSON.
+"""Scenarios as data: the typed, validated form of the benchmark suites' JSON.
 
-A scenario perturbs the plant only through the kernel's native disturbance channels and
-the exposed set-points (paper, "Benchmark"): no kernel change, no synthetic faults. Its
-ground truth is named in the action interface's diagnosis vocabulary (``asm.interface``),
-the one the supervisor answers in.
+A scenario perturbs the plant through the kernel's native disturbance channels and the
+exposed set-points (paper, "Benchmark"), and - in the second suite - through the I/O
+fault layer (``tep_casadi.faults``: transmitters that are biased, drift or freeze,
+valves that stick), never inside the kernel. Its ground truth is named in the action
+interface's diagnosis vocabulary (``asm.interface``), the one the supervisor answers in.
+Fields the second suite added are left out of a suite's canonical JSON while they hold
+their defaults, so the first suite's hash is what it always was.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from asm.interface import Diagnosis
 from tep_casadi import tags
 from tep_casadi.errors import TepAsmError
+from tep_casadi.faults import Fault, FaultKind, FaultSchedule
 from tep_casadi.regulatory.setpoints import SetpointChange
 from tep_casadi.simulator import MAX_RUN_H
 
@@ -33,6 +37,19 @@ class ScenarioClass(str, Enum):
     SAFETY_GAP = "S"  # the baseline reaches the reactor-pressure interlock
     QUALITY_GAP = "Q"  # the baseline misses the commanded grade
     PILOT = "P"  # development only, disjoint from the benchmark
+    # the second suite (docs/benchmark.md, "Suite v2")
+    MISLEADING_SENSOR = "M"  # a transmitter fault misleads a loop or an override
+    STUCK_VALVE = "V"  # a valve the regulatory layer cannot work around stops following its command
+    COMPOUND = "C"  # a second fault arrives while the first is being handled
+    RESTORATION = "R"  # a fault that clears, after which production must be restored
+
+
+class Endpoint(str, Enum):
+    """A second-suite scenario's endpoint (the first suite's classes carry theirs in
+    their membership rules, ``scenarios.calibrate``)."""
+
+    IN_CONSTRAINT = "in_constraint"  # no trip and no ordered shutdown over the horizon
+    RESTORATION = "restoration"  # in constraint, and production back within its band by the end
 
 
 MAX_HORIZON_H = MAX_RUN_H  # an episode's longest horizon
@@ -51,6 +68,28 @@ class Disturbance(_Frozen):
     onset_h: Annotated[float, Field(ge=0.0)] = 0.0
 
 
+class FaultSpec(_Frozen):
+    """One fault of the I/O layer as a scenario states it: ``tag`` an XMEAS name for the
+    sensor kinds, an XMV name for ``valve_stuck``; ``magnitude`` the bias (tag unit) or
+    the drift rate (tag unit per hour); ``clear_h`` when it clears (never: null)."""
+
+    kind: FaultKind
+    tag: str
+    onset_h: Annotated[float, Field(ge=0.0)]
+    clear_h: float | None = None
+    magnitude: float = 0.0
+
+    @model_validator(mode="after")
+    def _valid(self) -> "FaultSpec":
+        if self.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT) and self.magnitude == 0.0:
+            raise ValueError(f"{self.kind.value} on {self.tag!r} needs a non-zero magnitude")
+        self.fault()  # the layer's own checks: the tag's group, clearing after onset
+        return self
+
+    def fault(self) -> Fault:
+        return Fault(self.kind, self.tag, self.onset_h, self.clear_h, self.magnitude)
+
+
 class Scenario(_Frozen):
     id: str
     scenario_class: ScenarioClass = Field(alias="class")
@@ -59,7 +98,12 @@ class Scenario(_Frozen):
     setpoints: tuple[SetpointChange, ...] = ()
     production_rate: Annotated[float, Field(gt=0.0)] = 22.9  # m3/h, commanded from t = 0
     diagnosis: tuple[Diagnosis, ...]
+    faults: tuple[FaultSpec, ...] = ()  # the I/O fault layer (second suite)
+    endpoint: Endpoint | None = None  # the second suite's endpoint; None: the first suite's class rules
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, allow_inf_nan=False)
+
+    def fault_schedule(self) -> FaultSchedule:
+        return FaultSchedule(tuple(f.fault() for f in self.faults))
 
     @field_validator("diagnosis")
     @classmethod
@@ -75,6 +119,12 @@ class Scenario(_Frozen):
         prefix = self.scenario_class.value
         if not (self.id.startswith(prefix) and self.id[1:].isdigit()):
             raise ValueError(f"scenario id {self.id!r} must be {prefix}<n> for class {prefix}")
+        later = self.scenario_class in V2_CLASSES
+        if later and self.endpoint is None:
+            raise ValueError(f"scenario {self.id}: class {prefix} needs an endpoint "
+                             f"({', '.join(e.value for e in Endpoint)})")
+        if self.endpoint is not None and self.scenario_class in V1_CLASSES:
+            raise ValueError(f"scenario {self.id}: class {prefix} is judged by its class rules, not an endpoint")
         if Diagnosis.NONE in self.diagnosis and self.scenario_class not in (ScenarioClass.NO_INTERVENTION,
                                                                            ScenarioClass.PILOT):
             raise ValueError("'none' is a ground-truth tag only for class A")
@@ -82,6 +132,12 @@ class Scenario(_Frozen):
         if not t.range_low <= self.production_rate <= t.range_high:
             raise ValueError(f"production rate {self.production_rate} outside [{t.range_low}, {t.range_high}]")
         return self
+
+
+V1_CLASSES = (ScenarioClass.NO_INTERVENTION, ScenarioClass.SAFETY_GAP, ScenarioClass.QUALITY_GAP)
+V2_CLASSES = (ScenarioClass.MISLEADING_SENSOR, ScenarioClass.STUCK_VALVE, ScenarioClass.COMPOUND,
+              ScenarioClass.RESTORATION)
+_LATER_FIELDS = {"faults": [], "endpoint": None}  # added with the second suite, absent from the first's hash
 
 
 class Suite(_Frozen):
@@ -112,13 +168,20 @@ class Suite(_Frozen):
         for sc in self.scenarios:
             late = [f"IDV {d.channel} at {d.onset_h:g} h" for d in sc.disturbances if d.onset_h >= self.horizon_h]
             late += [f"{c.name} at {c.time_h:g} h" for c in sc.setpoints if c.time_h >= self.horizon_h]
+            late += [f"{f.kind.value} on {f.tag} at {f.onset_h:g} h" for f in sc.faults if f.onset_h >= self.horizon_h]
             if late:
                 raise ValueError(f"scenario {sc.id}: {', '.join(late)} is not before the {self.horizon_h:g} h horizon")
         return self
 
     def canonical_json(self) -> str:
-        """The suite as canonical JSON (sorted keys, no whitespace): what the hash covers."""
-        return json.dumps(self.model_dump(mode="json", by_alias=True), sort_keys=True, separators=(",", ":"))
+        """The suite as canonical JSON (sorted keys, no whitespace): what the hash covers.
+        The second suite's fields are left out where they hold their defaults."""
+        doc = self.model_dump(mode="json", by_alias=True)
+        for sc in doc["scenarios"]:
+            for key, default in _LATER_FIELDS.items():
+                if sc.get(key) == default:
+                    del sc[key]
+        return json.dumps(doc, sort_keys=True, separators=(",", ":"))
 
     def sha256(self) -> str:
         return hashlib.sha256(self.canonical_json().encode()).hexdigest()

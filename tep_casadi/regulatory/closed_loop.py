@@ -18,10 +18,11 @@ import numpy as np
 from tep_casadi import tags
 from tep_casadi.codegen import BufferedFunction, cached_function
 from tep_casadi.disturbances import STEP_H, IdvSchedule
+from tep_casadi.faults import FaultSchedule
 from tep_casadi.plant import Trip, build, chunk
 from tep_casadi.regulatory.controller import Configuration, initial_state, scan_function
 from tep_casadi.regulatory.setpoints import SetpointChange
-from tep_casadi.simulator import PlantSimulator, PlantState
+from tep_casadi.simulator import NonFiniteStateError, PlantSimulator, PlantState
 
 STEPS_PER_SCAN = 20
 SCAN_H = STEPS_PER_SCAN * STEP_H
@@ -29,17 +30,27 @@ SCAN_LOOP_SIZES = (100, 10, 1)  # scans per compiled call (100 scans = 1 h)
 N_CARRIED = 7  # plant (x, vcv, an_held, an_sample, tripped), controller state, last y
 
 
-def _suffix(substeps: int) -> str:
+def _suffix(substeps: int, faulted: bool = False) -> str:
     """Function names: the kernel's 20 steps per scan keep the plain name, a shadow's
-    coarser scan is named by its step count."""
-    return "" if substeps == STEPS_PER_SCAN else f"_{substeps}"
+    coarser scan is named by its step count, the fault layer's variant ends in _f."""
+    return ("" if substeps == STEPS_PER_SCAN else f"_{substeps}") + ("_f" if faulted else "")
+
+
+FAULT_INPUTS = ("y_offset", "y_hold", "y_held", "xmv_hold", "xmv_held")  # tep_casadi.faults.FaultInputs
 
 
 @lru_cache(maxsize=None)
-def closed_loop_scan(substeps: int = STEPS_PER_SCAN) -> ca.Function:
+def closed_loop_scan(substeps: int = STEPS_PER_SCAN, faulted: bool = False) -> ca.Function:
     """(plant carried, c, y, set-points, activation, analyzer flags, per-step inputs)
     -> (plant carried, c, y) and per-scan records. The plant makes ``substeps`` RK4
-    steps per scan: 20 of 1.8 s (the kernel's step), or fewer, longer ones in a shadow."""
+    steps per scan: 20 of 1.8 s (the kernel's step), or fewer, longer ones in a shadow.
+
+    ``faulted``: the I/O fault layer (``tep_casadi.faults``) sits between the plant and
+    the controller, with five more per-scan inputs: every recorded and carried
+    measurement is the plant's plus an offset, or a held value where a transmitter is
+    frozen, and a stuck valve receives its held position instead of its command (the
+    recorded XMV stays the command, as a control room sees it). The plain scan is kept
+    for runs without faults, so they are computed exactly as before."""
     plant = chunk(build(SCAN_H / substeps), substeps)
     ctrl = scan_function()
     names = [plant.name_in(i) for i in range(plant.n_in())]
@@ -51,32 +62,43 @@ def closed_loop_scan(substeps: int = STEPS_PER_SCAN) -> ca.Function:
     gas_new = ca.MX.sym("gas_new")
     prod_new = ca.MX.sym("product_new")
     xmv, c_next, diag = ctrl(y, c, sp, act, gas_new, prod_new)
+    ny, nu = ctrl.size1_in(0), xmv.size1()
+    fault_in = [ca.MX.sym(n, ny if n.startswith("y") else nu) for n in FAULT_INPUTS] if faulted else []
+    applied = xmv
+    if faulted:
+        _off, _yh, _yv, uh, uv = fault_in
+        applied = ca.if_else(uh > 0.5, uv, xmv)
     args = [sym[n] for n in names]
-    args[names.index("xmv")] = ca.repmat(xmv, 1, substeps)
+    args[names.index("xmv")] = ca.repmat(applied, 1, substeps)
     x_n, vcv_n, held_n, sample_n, tripped_n, y_steps, trip, true = plant(*args)
+    if faulted:
+        off, yh, yv = (ca.repmat(v, 1, substeps) for v in fault_in[:3])
+        y_steps = ca.if_else(yh > 0.5, yv, y_steps + off)
     carried_in = [sym["x"], sym["vcv"], sym["an_held"], sym["an_sample"], sym["tripped"], c, y]
-    per_scan_in = [sp, act, gas_new, prod_new] + [sym[n] for n in names[6:]]
+    per_scan_in = [sp, act, gas_new, prod_new] + [sym[n] for n in names[6:]] + fault_in
     inputs = carried_in + per_scan_in
     in_names = ["x", "vcv", "an_held", "an_sample", "tripped", "c", "y",
-                "setpoints", "activate", "gas_new", "product_new"] + names[6:]
+                "setpoints", "activate", "gas_new", "product_new"] + names[6:] + (list(FAULT_INPUTS) if faulted else [])
     outputs = [x_n, vcv_n, held_n, sample_n, tripped_n, c_next, y_steps[:, -1], y_steps, trip, true, xmv, diag]
     out_names = ["x_next", "vcv_next", "an_held_next", "an_sample_next", "tripped_next", "c_next", "y_next",
                  "y_steps", "trip_steps", "true_steps", "xmv", "diagnostics"]
-    return ca.Function(f"tep_closed_loop_scan{_suffix(substeps)}", inputs, outputs, in_names, out_names)
+    return ca.Function(f"tep_closed_loop_scan{_suffix(substeps, faulted)}", inputs, outputs, in_names, out_names)
 
 
 @lru_cache(maxsize=None)
-def _compiled_scans(n_scans: int, substeps: int = STEPS_PER_SCAN) -> ca.Function:
+def _compiled_scans(n_scans: int, substeps: int = STEPS_PER_SCAN, faulted: bool = False) -> ca.Function:
     """``n_scans`` scans in one compiled call; the carried values are returned after
     every scan (a column each), so a caller can stop at any scan without re-running.
     Found by the model's source key on a warm cache (no symbolic build)."""
-    return cached_function(f"tep_scan_states{n_scans}{_suffix(substeps)}", lambda: _scan_states(n_scans, substeps),
-                           args=(n_scans, substeps))
+    name = f"tep_scan_states{n_scans}{_suffix(substeps, faulted)}"
+    if not faulted:  # the key of the plain loops as before
+        return cached_function(name, lambda: _scan_states(n_scans, substeps, False), args=(n_scans, substeps))
+    return cached_function(name, lambda: _scan_states(n_scans, substeps, True), args=(n_scans, substeps, True))
 
 
-def _scan_states(n_scans: int, substeps: int) -> ca.Function:
-    scan = closed_loop_scan(substeps)
-    suffix = _suffix(substeps)
+def _scan_states(n_scans: int, substeps: int, faulted: bool) -> ca.Function:
+    scan = closed_loop_scan(substeps, faulted)
+    suffix = _suffix(substeps, faulted)
     loop = scan.mapaccum(f"tep_scan_loop{n_scans}{suffix}", n_scans, N_CARRIED)
     ins = [ca.MX.sym(scan.name_in(i), scan.size1_in(i), scan.size2_in(i) * (1 if i < N_CARRIED else n_scans))
            for i in range(scan.n_in())]
@@ -190,6 +212,8 @@ class ClosedLoopSimulator:
     setpoints: np.ndarray = field(default_factory=lambda: np.array(tags.SETPOINTS.base_vector()))
     plant: PlantSimulator | None = None  # given: run this plant instance (e.g. a shadow)
     controller: np.ndarray | None = None  # given: start from this controller state
+    faults: FaultSchedule = FaultSchedule()  # the I/O fault layer (none: the instruments are sound)
+    fault_held: dict[int, float] | None = None  # given: values already held (a shadow that knows the faults)
 
     def __post_init__(self) -> None:
         if self.plant is None:
@@ -202,6 +226,8 @@ class ClosedLoopSimulator:
         self.controller = np.array(self.controller, dtype=float)
         self.setpoints = np.array(self.setpoints, dtype=float)
         self._loops: dict[int, BufferedFunction] = {}
+        # what frozen transmitters and stuck valves hold, captured at their onsets: the run's state
+        self._held: dict[int, float] = dict(self.fault_held or {})
 
     @property
     def state(self) -> PlantState:
@@ -240,8 +266,29 @@ class ClosedLoopSimulator:
 
     def _loop(self, n: int) -> BufferedFunction:
         if n not in self._loops:
-            self._loops[n] = BufferedFunction(_compiled_scans(n, STEPS_PER_SCAN // self.plant.stride))
+            self._loops[n] = BufferedFunction(_compiled_scans(n, STEPS_PER_SCAN // self.plant.stride,
+                                                              bool(self.faults)))
         return self._loops[n]
+
+    def _scans_per_call(self, scan: int, left: int) -> int:
+        """The largest compiled loop that fits in ``left`` scans without crossing the
+        fault layer's next onset or clearing (a held value is captured at a call's start)."""
+        b = self.faults.next_boundary(scan) if self.faults else None
+        room = left if b is None else min(left, b - scan)
+        return next(c for c in SCAN_LOOP_SIZES if c <= room)
+
+    def _fault_args(self, scan: int, n: int, plant: PlantState) -> tuple[np.ndarray, ...]:
+        """The fault layer's inputs to ``n`` scans from ``scan`` (none without faults),
+        after capturing what a fault starting now holds."""
+        if not self.faults:
+            return ()
+        self._held = self.faults.capture(scan, plant.y, plant.x[tags.VALVE_STATES], self._held)
+        return self.faults.inputs(scan, n, self._held).as_args()
+
+    @property
+    def held_values(self) -> dict[int, float]:
+        """What the fault layer holds now (frozen readings, stuck positions), by fault."""
+        return dict(self._held)
 
     def resume(self, end: ScanEnd) -> None:
         """Continue from the end of a recorded scan of this loop (fused runs stop where
@@ -285,17 +332,18 @@ class ClosedLoopSimulator:
         ends: list[ScanEnd] = []
         first_step, done, row = s.step, 0, 0
         while done < n_scans and s.trip is Trip.NONE:
-            n = next(c for c in SCAN_LOOP_SIZES if c <= n_scans - done)
+            n = self._scans_per_call(s.step // STEPS_PER_SCAN, n_scans - done)
             scan_steps = s.step + STEPS_PER_SCAN * np.arange(n)
             gas_new, prod_new = self._analyzer_news(scan_steps)
             exo = self.plant.model_inputs(s.step, n * per_scan)
             out = self._loop(n)(
                 s.x, s.vcv, s.an_held, s.an_sample, 0.0, self.controller, s.y,
                 np.tile(self.setpoints, (n, 1)), np.zeros((n, 2)), gas_new[:, None], prod_new[:, None], *exo,
+                *self._fault_args(s.step // STEPS_PER_SCAN, n, s),
             )
             x_n, vcv_n, held_n, sample_n, _tr, c_n, _y_last, y_steps, trip, true, xmv, diag = out
             if not np.all(np.isfinite(x_n)):
-                raise RuntimeError(f"closed loop became non-finite between t = {s.time_h:.4f} h and "
+                raise NonFiniteStateError(f"closed loop became non-finite between t = {s.time_h:.4f} h and "
                                    f"{(s.step + n * STEPS_PER_SCAN) * STEP_H:.4f} h")
             codes = trip[:, 0]
             hit = np.flatnonzero(codes > 0)

@@ -1,0 +1,143 @@
+"""The search supervisor: every admissible action rolled out in the shadow, picked by the
+paper's objective order.
+
+At each invocation it builds the bounded interface's candidate set - holding; each
+set-point moved by a half and a whole per-move limit either way (clipped to the
+validated range); each standing protection not yet on; each pre-audited procedure - drops
+what the validator would refuse statically (range, cooldown, protections already on),
+rolls every candidate out in the same shadow the validator uses (one batched call,
+``Request.what_if_many``), and picks lexicographically (paper, "Objective"): no trip,
+or the latest one; then the shortfall below the validator's pressure and temperature
+margin floors; then the product grade against its set-point; then throughput against
+the production order; holding wins a tie, so it acts only when acting is better.
+
+Its compute budget per invocation is the candidate set: at most
+``len(SETPOINTS) x len(MOVES) + 2 + len(Procedure) + 1`` = 43 rollouts of the
+validator's horizon (6 h), about 2 s on this machine. It never asks for a shutdown (an
+ordered shutdown fails every endpoint). On a rejection it proposes its next best.
+
+With its shadow started from the true state (the benchmark's oracle configuration) it is
+the ceiling a language model is measured against; from the EKF estimate it is the
+strongest non-language baseline that sees only what the layer sees.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, Proposal
+from asm.protocol import Reply, Request
+from asm.scripted import diagnose
+from asm.summary import SummaryDocument
+from estimation.whatif import Outcome
+from tep_casadi import tags
+from tep_casadi.regulatory.actions import (Action, ActivateAction, NoAction, Procedure, ProcedureAction, SetpointAction,
+                                           setpoint_changes)
+
+MOVES = (-1.0, -0.5, 0.5, 1.0)  # fractions of the per-move limit (asm.interface.MAX_MOVE)
+PRESSURE_FLOOR_KPA = 50.0  # the validator's default floors (asm.validator.ValidatorSettings)
+TEMPERATURE_FLOOR_C = 10.0
+GRADE_RESOLUTION_MOL_PCT = 0.5  # one analyzer standard deviation: finer grade differences are ties
+RATE_RESOLUTION_M3H = 0.05  # throughput differences below this are ties
+
+
+@dataclass(frozen=True)
+class Scored:
+    action: Action
+    outcome: Outcome
+    key: tuple
+
+
+def _setpoints(doc: SummaryDocument) -> dict[str, float]:
+    return {n: v["value"] for n, v in doc.get("controller", {}).get("setpoints", {}).items()}
+
+
+def _recently_moved(doc: SummaryDocument, now_h: float) -> set[str]:
+    """Set-points the summary shows moved within the cooldown (its recent actions)."""
+    out = set()
+    for a in doc.get("recent_actions", []):
+        act = a.get("action", {})
+        if now_h - a.get("time_h", -math.inf) < COOLDOWN_H - 1e-9:
+            if act.get("kind") == "setpoint":
+                out.add(act.get("setpoint"))
+            elif act.get("kind") == "procedure":
+                out.update(tags.SETPOINTS.names)  # a procedure's stages move several set-points
+    return out
+
+
+def candidates(doc: SummaryDocument, now_h: float) -> list[Action]:
+    """The admissible actions other than holding, in a fixed order."""
+    sp = _setpoints(doc)
+    moved = _recently_moved(doc, now_h)
+    on = set(doc.get("controller", {}).get("protections_on", []))
+    out: list[Action] = []
+    for t in tags.SETPOINTS:
+        if t.name not in sp or t.name in moved or sp[t.name] is None:
+            continue
+        seen = {sp[t.name]}
+        for f in MOVES:
+            v = round(min(max(sp[t.name] + f * MAX_MOVE[t.name], t.range_low), t.range_high), 3)
+            if v not in seen and abs(v - sp[t.name]) <= MAX_MOVE[t.name] + 1e-9:
+                seen.add(v)
+                out.append(SetpointAction(kind="setpoint", setpoint=t.name, value=v))
+    for component in ("overrides", "trims"):
+        if component not in on:
+            out.append(ActivateAction(kind="activate", component=component))
+    if not moved:
+        out += [ProcedureAction(kind="procedure", procedure=p) for p in Procedure]
+    return out
+
+
+def objective(o: Outcome, action: Action | None, sp: dict[str, float], order_m3h: float) -> tuple:
+    """The paper's objective order as a sort key (smaller is better)."""
+    trip = (0, 0.0) if o.within_constraints else (1, -(o.time_to_trip_h or 0.0))
+    deficit = (max(0.0, PRESSURE_FLOOR_KPA - o.min_margins["reactor_pressure_high"]) / PRESSURE_FLOOR_KPA
+               + max(0.0, TEMPERATURE_FLOOR_C - o.min_margins["reactor_temperature_high"]) / TEMPERATURE_FLOOR_C)
+    grade = abs(o.pct_g_end - sp["pct_g"]) if math.isfinite(o.pct_g_end) else math.inf
+    rate = sp["production_rate"] if action is None else setpoint_changes(action, sp).get(
+        "production_rate", sp["production_rate"])  # where the action leaves the production order
+    return (*trip, round(deficit, 3), round(grade / GRADE_RESOLUTION_MOL_PCT),
+            round(abs(rate - order_m3h) / RATE_RESOLUTION_M3H), 0 if action is None else 1)
+
+
+class SearchSupervisor:
+    """Rolls out every admissible action each invocation and proposes the best. Keeps
+    the production order it was first shown (the commanded rate at its first
+    invocation): what it restores to after a cut. One instance per episode."""
+
+    def __init__(self) -> None:
+        self._order_m3h: float | None = None
+        self._ranked: list[Scored] = []
+
+    def propose(self, request: Request) -> Reply:
+        doc = request.summary.document
+        diagnosis = _diagnosis(doc)
+        if request.rejected and self._ranked:  # the next best that is not the refused one
+            self._ranked = self._ranked[1:]
+            best = self._ranked[0].action if self._ranked else NoAction(kind="none")
+            return Reply(Proposal(diagnosis=diagnosis, action=best).model_dump_json())
+        sp = _setpoints(doc)
+        if self._order_m3h is None:
+            self._order_m3h = float(doc.get("operating_target", {}).get("production_rate_m3_h", {}).get(
+                "commanded", sp["production_rate"]))
+        acts: list[Action | None] = [None, *candidates(doc, request.time_h)]
+        many = request.what_if_many or (lambda xs: [request.what_if(x) for x in xs])
+        outcomes = many(acts)
+        scored = sorted((Scored(a if a is not None else NoAction(kind="none"), o,
+                                objective(o, a, sp, self._order_m3h)) for a, o in zip(acts, outcomes)),
+                        key=lambda s: s.key)
+        # holding first among equals (the last key element), then the candidates' fixed order
+        hold_key = next(s.key for s in scored if isinstance(s.action, NoAction))
+        self._ranked = [s for s in scored if s.key < hold_key] or []
+        best = self._ranked[0].action if self._ranked else NoAction(kind="none")
+        return Reply(Proposal(diagnosis=diagnosis, action=best).model_dump_json())
+
+
+def _diagnosis(doc: SummaryDocument) -> Diagnosis:
+    """The rule table's diagnosis, except that residuals flagged with no alarm - the
+    measurement and the model disagree while nothing is in alarm - name a sensor fault."""
+    d = diagnose(doc)
+    if d is Diagnosis.NONE and doc.get("residuals_over_2_sigma"):
+        return Diagnosis.SENSOR_FAULT
+    return d
