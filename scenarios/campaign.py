@@ -39,11 +39,14 @@ from tep_casadi.files import DirectoryLock, atomic_write, remove_stale_temporari
 from scenarios.configs import Config, ModelOptions, Supervision, config
 from scenarios.episode import EpisodeResult, run_episode
 from scenarios.model import CampaignError, Scenario, Suite, load_suite
-from scenarios.results import CampaignSummary, summarize, table_row_markdown
+from scenarios.results import CampaignSummary, ladder_markdown, summarize, table_row_markdown
 
 DATA = Path(__file__).resolve().parent / "data"
 BENCHMARK = DATA / "benchmark.json"
 FROZEN_MANIFEST = DATA / "manifest.json"
+BENCHMARK_V2 = DATA / "benchmark_v2.json"
+# each frozen suite's manifest, by the suite's name: the first suite's file is as it always was
+FROZEN_MANIFESTS = {"tep-asm-benchmark-v1": FROZEN_MANIFEST, "tep-asm-benchmark-v2": DATA / "manifest_v2.json"}
 
 
 class FrozenManifest(BaseModel):
@@ -77,14 +80,24 @@ class CampaignManifest(BaseModel):
     replicate: int | None = None
 
 
-def load_frozen() -> FrozenManifest:
-    return FrozenManifest.model_validate_json(FROZEN_MANIFEST.read_text())
+def load_frozen(suite_name: str = "tep-asm-benchmark-v1") -> FrozenManifest | None:
+    """The committed freeze of the suite called ``suite_name`` (None: never frozen)."""
+    path = FROZEN_MANIFESTS.get(suite_name)
+    if path is None or not path.exists():
+        return None
+    return FrozenManifest.model_validate_json(path.read_text())
 
 
 def check_frozen(suite: Suite, unfrozen: bool) -> FrozenManifest | None:
-    """Refuse a suite whose hash differs from the frozen manifest, unless ``unfrozen``."""
-    frozen = load_frozen()
+    """Refuse a suite whose hash differs from its frozen manifest (or that has none),
+    unless ``unfrozen``."""
+    frozen = load_frozen(suite.name)
     digest = suite.sha256()
+    if frozen is None:
+        if not unfrozen:
+            raise CampaignError(f"suite {suite.name} has no frozen manifest; pass --unfrozen to run it with its "
+                                "results marked unfrozen")
+        return None
     if digest != frozen.sha256 and not unfrozen:
         raise CampaignError(f"suite {suite.name} has hash {digest}, but the frozen manifest says {frozen.sha256}; "
                             "refreeze it or pass --unfrozen to run it with its results marked unfrozen")
@@ -325,7 +338,7 @@ def _run_locked(cfg: Config, suite: Suite, manifest: CampaignManifest, out: Path
     write_jsonl(out / "episodes.jsonl", episodes)
     summary = summarize(suite, episodes, manifest.suite, manifest.suite_sha256, manifest.unfrozen, manifest.config)
     atomic_write(out / "summary.json", summary.to_json())
-    atomic_write(out / "table.md", table_row_markdown([summary]))
+    atomic_write(out / "table.md", (table_row_markdown if summary.endpoint_met is None else ladder_markdown)([summary]))
     return summary
 
 

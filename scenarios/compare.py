@@ -15,8 +15,13 @@ CONTINUOUS = ("operating_cost_usd", "mean_operating_cost_usd_per_h", "peak_react
               "off_spec_product_kmol", "hours_simulated")
 
 
+def met(e: EpisodeResult) -> bool:
+    """The binary endpoint: a second-suite scenario's own (restoration included), else in constraint."""
+    return e.success if e.endpoint_met is None else e.endpoint_met
+
+
 def _binary(pairs: list[tuple[EpisodeResult, EpisodeResult]]) -> dict:
-    t = PairedTable.from_pairs([a.success for a, _ in pairs], [b.success for _, b in pairs])
+    t = PairedTable.from_pairs([met(a) for a, _ in pairs], [met(b) for _, b in pairs])
     delta, lo, hi = newcombe_paired(t) if t.n else (float("nan"),) * 3
     return {"n": t.n, "a": t.a, "b": t.b, "c": t.c, "d": t.d, "delta": round(delta, 4),
             "ci95": [round(lo, 4), round(hi, 4)], "mcnemar_p": mcnemar_exact(t.b, t.c),
@@ -43,7 +48,8 @@ def compare(dir_a: Path, dir_b: Path, replicates: int = 10_000) -> dict:
            **_binary(pairs), "by_class": {}, "continuous": {}}
     for cls in sorted({a.scenario_class for a, _ in pairs}):
         out["by_class"][cls] = _binary([p for p in pairs if p[0].scenario_class == cls])
-    for field in CONTINUOUS:
+    later = ("lost_production_m3",) if any(a.lost_production_m3 is not None for a, _ in pairs) else ()
+    for field in CONTINUOUS + later:
         diffs: dict[str, list[float]] = {}
         for a, b in pairs:
             va, vb = getattr(a, field), getattr(b, field)

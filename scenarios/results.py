@@ -60,11 +60,23 @@ class CampaignSummary(_Frozen):
     model_input_tokens_per_episode: float | None
     model_output_tokens_per_episode: float | None
     supervisor_faults: int
+    # second-suite campaigns (scenarios with an endpoint); None otherwise and then not written
+    endpoint_met: int | None = None
+    endpoint_met_fraction: float | None = None
+    restored: str | None = None  # "k/n" over the restoration scenarios' episodes
+    lost_production_m3_per_episode: float | None = None
+    diagnosis_accuracy_any_all: float | None = None  # any invocation correct, over every scored episode
 
     def to_json(self) -> str:
-        """summary.json: the "k/n" count only where there is scoring."""
+        """summary.json: the "k/n" count only where there is scoring, the second suite's
+        fields only for its campaigns."""
         skip = {"diagnosis_correct_class_s"} if self.diagnosis_correct_class_s is None else set()
+        skip |= {k for k in LATER_SUMMARY_FIELDS if getattr(self, k) is None}
         return json.dumps(self.model_dump(mode="json", exclude=skip), indent=2)
+
+
+LATER_SUMMARY_FIELDS = ("endpoint_met", "endpoint_met_fraction", "restored", "lost_production_m3_per_episode",
+                        "diagnosis_accuracy_any_all")
 
 
 def _fraction(rows: list[EpisodeResult]) -> float | None:
@@ -77,7 +89,11 @@ def summarize(suite: Suite | None, episodes: list[EpisodeResult], suite_name: st
     suite (a report of a campaign whose suite is not at hand) the expected count is 0 and
     the confusion's truth is "unknown"."""
     by_class = {}
-    for cls in (ScenarioClass.NO_INTERVENTION, ScenarioClass.SAFETY_GAP, ScenarioClass.QUALITY_GAP):
+    present = {e.scenario_class for e in episodes}
+    for cls in ScenarioClass:  # the first suite's three always, any other class where it has episodes
+        if cls.value not in present and cls not in (ScenarioClass.NO_INTERVENTION, ScenarioClass.SAFETY_GAP,
+                                                    ScenarioClass.QUALITY_GAP):
+            continue
         rows = [e for e in episodes if e.scenario_class == cls.value]
         by_class[cls.value] = ClassCounts(n=len(rows), in_constraint=sum(r.success for r in rows),
                                           in_constraint_fraction=_fraction(rows), trips=sum(r.trip for r in rows))
@@ -94,8 +110,23 @@ def summarize(suite: Suite | None, episodes: list[EpisodeResult], suite_name: st
         mean_grade_offset_class_q_mol_pct=None if not offsets else round(sum(offsets) / len(offsets), 3),
         mean_operating_cost_usd_per_h=round(sum(e.mean_operating_cost_usd_per_h for e in episodes)
                                             / max(1, len(episodes)), 3),
-        **_scoring(suite, episodes), **_model_costs(episodes),
+        **_scoring(suite, episodes), **_model_costs(episodes), **_endpoints(episodes),
     )
+
+
+def _endpoints(episodes: list[EpisodeResult]) -> dict:
+    """The second suite's endpoint counts (nothing for a campaign without endpoints)."""
+    rows = [e for e in episodes if e.endpoint_met is not None]
+    if not rows:
+        return {}
+    restoring = [e for e in rows if e.scenario_class == ScenarioClass.RESTORATION.value]
+    scored = [e for e in rows if e.any_diagnosis_correct is not None]
+    return {"endpoint_met": sum(e.endpoint_met for e in rows),
+            "endpoint_met_fraction": round(sum(e.endpoint_met for e in rows) / len(rows), 4),
+            "restored": f"{sum(e.endpoint_met for e in restoring)}/{len(restoring)}" if restoring else None,
+            "lost_production_m3_per_episode": round(sum(e.lost_production_m3 for e in rows) / len(rows), 3),
+            "diagnosis_accuracy_any_all": (round(sum(e.any_diagnosis_correct for e in scored) / len(scored), 4)
+                                           if scored else None)}
 
 
 def _model_costs(episodes: list[EpisodeResult]) -> dict:
@@ -134,6 +165,20 @@ def _scoring(suite: Suite | None, episodes: list[EpisodeResult]) -> dict:
         "actions_per_episode": round(sum(e.accepted_actions for e in scored) / len(scored), 3),
         "rejected_per_episode": round(sum(e.rejected_actions for e in scored) / len(scored), 3),
     }
+
+
+def ladder_markdown(summaries: list[CampaignSummary]) -> str:
+    """The second suite's ladder: one row per configuration."""
+    lines = ["| Configuration | Endpoint met | In constraint | Trips | Restored (R) | Lost production (m3/episode) "
+             "| Diagnosis acc. (any inv., all) | Actions/episode |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    dash = lambda v, f="{:.3f}": "--" if v is None else f.format(v)  # noqa: E731
+    for s in summaries:
+        lines.append(f"| {s.config} | {s.endpoint_met}/{s.n} ({dash(s.endpoint_met_fraction)}) | "
+                     f"{s.in_constraint}/{s.n} | {s.trips} | {s.restored or '--'} | "
+                     f"{dash(s.lost_production_m3_per_episode, '{:.1f}')} | {dash(s.diagnosis_accuracy_any_all)} | "
+                     f"{dash(s.actions_per_episode, '{:.2f}')} |")
+    return "\n".join(lines) + "\n"
 
 
 def table_row_markdown(summaries: list[CampaignSummary]) -> str:

@@ -1,0 +1,84 @@
+"""No leakage: nothing a supervisor sees names a scenario, its class, its fault or its
+ground truth. Every summary, the what-if results (single and batched) and Part B of
+supervised second-suite episodes - estimate-backed and oracle-backed shadows - are
+recorded and searched."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+
+from asm.interface import Diagnosis
+from asm.prompt import part_b_document, part_b_text
+from asm.protocol import Reply, Request
+from asm.scripted import ScriptedSupervisor
+from asm.search import SearchSupervisor
+from scenarios.campaign import BENCHMARK_V2
+from scenarios.configs import config
+from scenarios.episode import run_supervised_episode
+from scenarios.model import ScenarioClass, load_suite
+from tep_casadi.faults import FaultKind
+from tep_casadi.regulatory.actions import ActivateAction, SetpointAction
+
+
+class Recording:
+    """Wraps a supervisor; keeps every document it was shown and every what-if answer."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.seen = inner, []
+
+    def propose(self, request: Request) -> Reply:
+        self.seen.append(json.dumps(request.summary.document))
+        self.seen.append(request.summary.text)
+        probe = [None, ActivateAction(kind="activate", component="overrides"),
+                 SetpointAction(kind="setpoint", setpoint="reactor_pressure", value=2650.0)]
+        for a in probe:
+            self.seen.append(json.dumps(request.what_if(a).as_dict()))
+        if request.what_if_many is not None:
+            self.seen += [json.dumps(o.as_dict()) for o in request.what_if_many(probe)]
+        return self.inner.propose(request)
+
+
+def _forbidden(suite) -> list[re.Pattern]:
+    words = {s.id for s in suite.scenarios} | {f.value for f in FaultKind}
+    words |= {f"class {c.value}" for c in ScenarioClass} | {"scenario", "ground_truth", "ground truth"}
+    pats = [re.compile(rf"\b{re.escape(w)}\b", re.IGNORECASE) for w in sorted(words)]
+    pats += [re.compile(re.escape(s.description), re.IGNORECASE) for s in suite.scenarios]
+    return pats
+
+
+def _truth(suite) -> list[re.Pattern]:
+    values = {d.value for s in suite.scenarios for d in s.diagnosis} - {Diagnosis.NONE.value}
+    return [re.compile(rf"\b{re.escape(v)}\b") for v in sorted(values)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("cfg, make", [("scripted", ScriptedSupervisor), ("search-oracle", SearchSupervisor)])
+def test_nothing_a_supervisor_sees_names_the_scenario_its_fault_or_its_truth(cfg, make):
+    suite = load_suite(BENCHMARK_V2)
+    picks = {}  # one scenario of each second-suite class
+    for s in suite.scenarios:
+        picks.setdefault(s.scenario_class, s)
+    seen = []
+    for s in picks.values():
+        rec = Recording(make())
+        run_supervised_episode(s, suite.seeds[0], config(cfg), horizon_h=8.0, supervisor=rec)
+        assert rec.seen, f"{s.id}: the supervisor was never invoked"
+        seen += rec.seen
+    text = "\n".join(seen)
+    hits = [p.pattern for p in _forbidden(suite) + _truth(suite) if p.search(text)]
+    assert not hits, f"the supervisor saw {hits}"
+
+
+def test_part_b_describes_faults_in_general_and_names_no_scenario_or_fault():
+    suite = load_suite(BENCHMARK_V2)
+    doc = part_b_document()
+    text = part_b_text(doc)
+    assert "stick" in doc["instruments"] and "drift" in doc["instruments"] and "freeze" in doc["instruments"]
+    hits = [p.pattern for p in _forbidden(suite) if p.search(text)]
+    assert not hits, f"Part B names {hits}"
+    # the diagnosis vocabulary is the one place its words may appear
+    rest = text.replace(", ".join(doc["diagnoses"]), "")
+    assert not [p.pattern for p in _truth(suite) if p.search(rest)]
