@@ -28,12 +28,12 @@ from asm.protocol import Reply, Request, ShadowContext, Supervisor
 from asm.summary import CONSTRAINED, TREND_WINDOW_H, RecentAction, SummaryInputs, build
 from asm.transcript import Transcript
 from asm.validator import ValidatorSettings, ValidatorState, validate
-from estimation.ekf import PlantEKF, filter_record
+from estimation.ekf import Estimate, PlantEKF, filter_record
 from estimation.residuals import GUARD_H, WINDOW_H, ResidualMonitor
 from estimation.whatif import Outcome, shadow_loop, state_from_estimate
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
-from tep_casadi.faults import HeldFaults
+from tep_casadi.faults import FaultKind, HeldFault, HeldFaults
 from tep_casadi.regulatory.actions import Action, ShutdownAction, apply, later_steps
 from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN, ClosedLoopSimulator, ScanRecord
 from tep_casadi.regulatory.setpoints import SetpointChange
@@ -41,6 +41,11 @@ from tep_casadi.simulator import NonFiniteStateError, PlantState
 
 
 MAX_STRETCH_SCANS = 100  # one compiled call at most (1 h): an alarm's invocation discards the rest
+# A bias state is taken for a fault when its estimate is beyond this many standard
+# deviations from zero: the 3-sigma limit of a Shewhart chart (Montgomery, Introduction to
+# Statistical Quality Control, the statistical basis of the control chart): a Gaussian
+# estimate of a zero bias is beyond it in 0.27 % of scans.
+BIAS_FLAG_SIGMAS = 3.0
 
 
 class ShadowSource(Protocol):
@@ -61,10 +66,16 @@ class ShadowSource(Protocol):
 
 class EstimatedStart:
     """The operator's start: the EKF's estimate at the scan rate, its inferred
-    disturbances held. Filters the measured record only."""
+    disturbances held. Filters the measured record only.
 
-    def __init__(self, sim: ClosedLoopSimulator) -> None:
-        self._ekf = PlantEKF()
+    ``bias_tags``: continuous XMEAS the filter gives a bias state each (``PlantEKF``); a
+    bias estimated beyond ``BIAS_FLAG_SIGMAS`` standard deviations is held by the shadow
+    (``held_faults``), so its regulatory layer reads that transmitter as biased as the
+    real one. Empty (the default): the filter and the shadow assume sound instruments."""
+
+    def __init__(self, sim: ClosedLoopSimulator, bias_tags: tuple[str, ...] = ()) -> None:
+        self.bias_tags = tuple(bias_tags)
+        self._ekf = PlantEKF(bias_tags=self.bias_tags)
         self._est = self._ekf.estimate()
         self.restarts = 0  # filter restarts after a breakdown
         self._gas_due, self._product_due = sim.plant.gas_due, sim.plant.product_due
@@ -83,8 +94,17 @@ class EstimatedStart:
             self._est = est
         else:  # restart the filter at its last good state, as an operator restarts an estimator
             self.restarts += 1
-            self._ekf = PlantEKF(x0=self._est.x)
+            if self.bias_tags:  # the bias estimates are part of that state
+                self._ekf = PlantEKF(x0=self._est.x, bias_tags=self.bias_tags,
+                                     bias0=np.array([self._est.sensor_bias[t] for t in self.bias_tags]))
+            else:
+                self._ekf = PlantEKF(x0=self._est.x)
             self._est = self._ekf.estimate()
+
+    @property
+    def estimate(self) -> Estimate:
+        """The filter's estimate at the last scan observed."""
+        return self._est
 
     def snapshot(self) -> Callable[[], PlantState]:
         est, step, y, xmv = self._est, self._step, self._y, self._xmv
@@ -94,7 +114,11 @@ class EstimatedStart:
         return self._est.disturbance_vector()
 
     def held_faults(self) -> HeldFaults:
-        return HeldFaults()  # the operator's model assumes sound instruments
+        """A bias for each transmitter whose bias estimate is beyond BIAS_FLAG_SIGMAS
+        standard deviations (none without bias states: sound instruments assumed)."""
+        est = self._est
+        return HeldFaults(tuple(HeldFault(FaultKind.SENSOR_BIAS, t, b, 0.0) for t, b in est.sensor_bias.items()
+                                if abs(b) > BIAS_FLAG_SIGMAS * est.sensor_bias_std[t]))
 
 
 class AttemptEntry(TypedDict, total=False):

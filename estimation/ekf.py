@@ -17,6 +17,16 @@ scan start raised to the 20th power (the state moves little in 36 s). The update
 filterpy's Joseph form. An estimate outside the physical domain is projected back with a
 small QP in the metric of the inverse covariance.
 
+Optional sensor-bias states (``bias_tags``, none by default): for each named continuous
+transmitter j one more state b_j, appended after the shown samples, a random walk from 0,
+and that tag's measurement model becomes h_j(x, d) + b_j - the augmented-state treatment
+of a measurement bias (Friedland 1969, "Treatment of bias in recursive filtering", IEEE
+Trans. Automatic Control 14(4), 359-367). A biased transmitter (``tep_casadi.faults``)
+then moves b_j instead of dragging the plant states; b_j is observable only through
+the other measurements and the dynamics that the model ties to the same states
+(docs/estimation.md, "Sensor-bias states"). Without bias states the filter is exactly the one above (the same arrays, the
+same operations: tests/test_ekf_bias.py).
+
 ``ReferenceEKF`` computes this with the generic algebra (filterpy, dense 97 x 97
 products, osqp); ``PlantEKF``, the one callers use, computes the same filter with its
 structure (``estimation.ekf_compiled``) and is tested against it.
@@ -24,7 +34,7 @@ structure (``estimation.ekf_compiled``) and is tested against it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import casadi as ca
@@ -81,6 +91,37 @@ _PRODUCT = np.arange(len(tags.GAS_ANALYZER), NA)
 _NOISE_VAR = np.array(k.XMEAS_NOISE_STD) ** 2
 _SAMPLE_REGULARIZATION = 1e-8
 
+# Sensor-bias states, in fractions of the tag's instrument span (tags.XMEAS ranges): the
+# filter's design choice, not a plant constant. Initial: 0 with std 0.5 % of span, a
+# transmitter believed calibrated to that. Process noise: a random walk of 2 % of span per
+# sqrt(h) (reactor pressure, span 3200 kPa: 64 kPa after 1 h, 6.4 kPa per 36-s scan, 20
+# times its 0.3-kPa measurement noise): a transmitter drifting a few % of its span per
+# hour is followed, and a reading that the model and the other measurements contradict
+# moves b_j rather than the plant states (docs/estimation.md, "Sensor-bias states").
+BIAS_INITIAL_STD_SPAN_FRACTION = 0.005
+BIAS_WALK_SPAN_FRACTION_PER_SQRT_H = 0.02
+BIAS_TAGS_ALLOWED = tags.XMEAS.names[: len(tags.CONTINUOUS)]  # the 22 continuous XMEAS
+assert BIAS_TAGS_ALLOWED == tags.CONTINUOUS
+
+
+def bias_positions(bias_tags) -> tuple[tuple[str, ...], np.ndarray]:
+    """The validated tag names and their rows within the continuous measurement block
+    (the first 22 XMEAS). ValueError for a name that is not an XMEAS tag, an analyzer
+    tag (sampled, with its own shown-sample state) or a repeated one; TypeError for a
+    bare string (a tuple of its letters is not meant)."""
+    if isinstance(bias_tags, str):
+        raise TypeError(f"bias_tags: a sequence of XMEAS names, not the string {bias_tags!r}")
+    names = tuple(bias_tags)
+    for t in names:
+        if t not in tags.XMEAS.names:
+            raise ValueError(f"bias state for {t!r}: not an XMEAS tag")
+        if t not in BIAS_TAGS_ALLOWED:
+            raise ValueError(f"bias state for {t!r}: an analyzer tag (sampled); bias states are for the 22 "
+                             f"continuous measurements")
+    if len(set(names)) != len(names):
+        raise ValueError(f"bias_tags: repeated tag in {names}")
+    return names, np.array([BIAS_TAGS_ALLOWED.index(t) for t in names], dtype=int)
+
 
 def _w_of(d):
     """Disturbance signal vector with the estimated entries replaced by ``d``."""
@@ -135,8 +176,9 @@ def _scan() -> BufferedFunction:
     return BufferedFunction(cached_function("ekf_scan", _scan_function, sources=(__file__,)))
 
 
-def _bounds() -> tuple[np.ndarray, np.ndarray]:
-    lo, hi = np.full(N, -np.inf), np.full(N, np.inf)
+def _bounds(nb: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the augmented state with ``nb`` bias states (last, unbounded)."""
+    lo, hi = np.full(N + nb, -np.inf), np.full(N + nb, np.inf)
     for i, t in enumerate(tags.STATES):
         if "holdup" in t.name or "internal_energy" in t.name:
             lo[i] = 0.0
@@ -144,7 +186,7 @@ def _bounds() -> tuple[np.ndarray, np.ndarray]:
             lo[i], hi[i] = 0.0, 100.0
     for i, spec in enumerate(ESTIMATED_DISTURBANCES):
         lo[NX + i], hi[NX + i] = spec.low, spec.high
-    lo[NX + ND:], hi[NX + ND:] = 0.0, 100.0  # analyzer samples are mol %
+    lo[NX + ND:N], hi[NX + ND:N] = 0.0, 100.0  # analyzer samples are mol %
     return lo, hi
 
 
@@ -174,8 +216,10 @@ class Estimate:
     disturbances: dict[str, float]  # estimated entries of tags.DISTURBANCE_SIGNALS
     pending_sample: np.ndarray  # analyzer samples drawn, not yet displayed (tags.ANALYZED)
     shown_sample: np.ndarray
-    std: np.ndarray  # standard deviation of every augmented entry
+    std: np.ndarray  # standard deviation of every augmented entry (bias states last)
     projected: bool
+    sensor_bias: dict[str, float] = field(default_factory=dict)  # b_j by XMEAS name (empty: no bias states)
+    sensor_bias_std: dict[str, float] = field(default_factory=dict)
 
     def disturbance_vector(self) -> np.ndarray:
         """tags.DISTURBANCE_SIGNALS with the estimates in place (for the what-if)."""
@@ -188,7 +232,7 @@ class Estimate:
 def _regularization(P: np.ndarray) -> float:
     """The projection's Cholesky regularization: L L' = P + eps I, eps relative to P's
     mean variance, so that an ill-conditioned covariance still factors."""
-    return 1e-12 * max(np.trace(P) / N, 1e-30)
+    return 1e-12 * max(np.trace(P) / P.shape[0], 1e-30)
 
 
 @dataclass
@@ -207,15 +251,23 @@ class ReferenceEKF:
     reference it is tested against."""
 
     @staticmethod
-    def _new_filter():
+    def _new_filter(n: int = N):
         """filterpy's filter, the reference implementation (loaded only when it is used:
         importing it takes about half a second of scipy.stats)."""
         from filterpy.kalman import ExtendedKalmanFilter
 
-        return ExtendedKalmanFilter(dim_x=N, dim_z=len(_CONT))
+        return ExtendedKalmanFilter(dim_x=n, dim_z=len(_CONT))
 
     def __init__(self, x0: np.ndarray | None = None, x0_rel_std: float = 0.02,
-                 state_noise_rel_per_sqrt_h: float = 1e-3) -> None:
+                 state_noise_rel_per_sqrt_h: float = 1e-3, bias_tags: tuple[str, ...] = (),
+                 bias0: np.ndarray | None = None) -> None:
+        """``bias_tags``: continuous XMEAS names given a bias state each (module
+        docstring); ``bias0``: their initial values (default 0; a restarted filter passes
+        its last estimate)."""
+        self.bias_tags, self._bias_rows = bias_positions(bias_tags)
+        nb = len(self.bias_tags)
+        self._n = N + nb
+        self._bias_cols = np.arange(N, self._n)
         self._out, self._scan = _outputs(), _scan()
         x0 = np.array(k.INITIAL_STATE if x0 is None else x0, float)
         d0 = np.array([tags.DISTURBANCE_SIGNALS[s.signal].base_value for s in ESTIMATED_DISTURBANCES])
@@ -224,12 +276,20 @@ class ReferenceEKF:
         std0 = np.concatenate([
             _initial_state_std(x0, x0_rel_std), [s.initial_std for s in ESTIMATED_DISTURBANCES],
             np.sqrt(_NOISE_VAR[_ANALYZED]) * 3, np.sqrt(_NOISE_VAR[_ANALYZED]) * 3])
-        self.filter = self._new_filter()
+        span = np.array([tags.XMEAS[t].span for t in self.bias_tags])
+        if bias0 is not None and np.size(bias0) != nb:
+            raise ValueError(f"bias0: {np.size(bias0)} values for {nb} bias states")
+        if nb:
+            b0 = np.zeros(nb) if bias0 is None else np.asarray(bias0, float).reshape(nb)
+            s0 = np.concatenate([s0, b0])
+            std0 = np.concatenate([std0, BIAS_INITIAL_STD_SPAN_FRACTION * span])
+        self.filter = self._new_filter(self._n)
         self.filter.x = s0.copy()
         self.filter.P = np.diag(std0**2)
         self._q_x = (np.maximum(np.abs(x0), 1e-2) * state_noise_rel_per_sqrt_h) ** 2 * SCAN_H
         self._q_d = np.array([s.walk_std_per_sqrt_h for s in ESTIMATED_DISTURBANCES]) ** 2 * SCAN_H
-        self._lo, self._hi = _bounds()
+        self._q_b = (BIAS_WALK_SPAN_FRACTION_PER_SQRT_H * span) ** 2 * SCAN_H
+        self._lo, self._hi = _bounds(nb)
         self.step = 0
         self.projected = False
 
@@ -248,7 +308,7 @@ class ReferenceEKF:
             if p not in powers:
                 powers[p] = np.linalg.matrix_power(m, p)
         traj = self._scan(x, d, xmv)[0]  # (20, 50): states after each step
-        phi = np.eye(N)
+        phi = np.eye(self._n)  # bias states: identity (a random walk)
         phi[: NX + ND, : NX + ND] = powers[STEPS_PER_SCAN]
         s_new = s.copy()
         s_new[SLICE_X] = traj[-1]
@@ -265,9 +325,10 @@ class ReferenceEKF:
             phi[np.ix_(rows_p, np.arange(NX + ND))] = h_an @ powers[offset]
             s_new[rows_s] = s[rows_p]
             s_new[rows_p] = y_j[0][_ANALYZED[group]]
-        q = np.zeros(N)
+        q = np.zeros(self._n)
         q[SLICE_X] = self._q_x
         q[SLICE_D] = self._q_d
+        q[self._bias_cols] = self._q_b
         # a fresh sample is an exact function of the state; a variance of 1e-8 (mol%)^2
         # keeps the covariance positive definite instead of singular in that direction
         for offset, group in ((gas_sample_offset, _GAS), (product_sample_offset, _PRODUCT)):
@@ -285,10 +346,13 @@ class ReferenceEKF:
         y_model, h_full = self._out(x, d)
         h_full = h_full.T  # (41, 59)
         n_meas = len(_CONT) + shown.size
-        H = np.zeros((n_meas, N))
+        H = np.zeros((n_meas, self._n))
         H[: len(_CONT), : NX + ND] = h_full[_CONT]
         H[len(_CONT) + np.arange(shown.size), NX + ND + NA + shown] = 1.0
+        H[self._bias_rows, self._bias_cols] = 1.0  # a biased tag reads h_j(x, d) + b_j
         predicted = np.concatenate([y_model[0][_CONT], self.filter.x[NX + ND + NA + shown]])
+        if self._bias_cols.size:
+            predicted[self._bias_rows] += self.filter.x[self._bias_cols]
         z = np.concatenate([y[_CONT], y[_ANALYZED[shown]]])
         R = np.diag(np.concatenate([_NOISE_VAR[_CONT], _NOISE_VAR[_ANALYZED[shown]]]))
         self.filter.dim_z = n_meas
@@ -312,7 +376,8 @@ class ReferenceEKF:
         import scipy.sparse as sp
 
         s, P = self.filter.x, self.filter.P
-        L = np.linalg.cholesky(P + np.eye(N) * _regularization(P))
+        n = s.size
+        L = np.linalg.cholesky(P + np.eye(n) * _regularization(P))
         for _ in range(6):
             lo = np.where(np.isfinite(self._lo[rows]), self._lo[rows] - s[rows], -np.inf)
             hi = np.where(np.isfinite(self._hi[rows]), self._hi[rows] - s[rows], np.inf)
@@ -321,7 +386,7 @@ class ReferenceEKF:
             # and a machine with osqp's MKL or CUDA algebra installed would pick it and
             # estimate differently
             qp = osqp.OSQP(algebra="builtin")
-            qp.setup(P=sp.eye(N, format="csc"), q=np.zeros(N), A=sp.csc_matrix(L[rows]), l=lo, u=hi,
+            qp.setup(P=sp.eye(n, format="csc"), q=np.zeros(n), A=sp.csc_matrix(L[rows]), l=lo, u=hi,
                      verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000)
             res = qp.solve(raise_error=False)
             if res.x is None or not np.all(np.isfinite(res.x)):
@@ -352,11 +417,14 @@ class ReferenceEKF:
 
     def estimate(self) -> Estimate:
         s = self.filter.x
+        std = np.sqrt(np.clip(np.diag(self.filter.P), 0.0, None))
         return Estimate(
             time_h=self.step * STEP_H, x=s[SLICE_X].copy(),
             disturbances=dict(zip(_DISTURBANCE_NAMES, s[SLICE_D].tolist())),
             pending_sample=s[SLICE_PENDING].copy(), shown_sample=s[SLICE_SHOWN].copy(),
-            std=np.sqrt(np.clip(np.diag(self.filter.P), 0.0, None)), projected=self.projected,
+            std=std, projected=self.projected,
+            sensor_bias=dict(zip(self.bias_tags, s[self._bias_cols].tolist())),
+            sensor_bias_std=dict(zip(self.bias_tags, std[self._bias_cols].tolist())),
         )
 
 
@@ -367,16 +435,20 @@ class PlantEKF(ReferenceEKF):
     active set. Estimates equal the reference's to round-off (tests/test_ekf_compiled.py)."""
 
     @staticmethod
-    def _new_filter() -> FilterState:
-        return FilterState(np.zeros(N), np.eye(N))
+    def _new_filter(n: int = N) -> FilterState:
+        return FilterState(np.zeros(n), np.eye(n))
 
     def __init__(self, x0: np.ndarray | None = None, x0_rel_std: float = 0.02,
-                 state_noise_rel_per_sqrt_h: float = 1e-3) -> None:
-        super().__init__(x0, x0_rel_std, state_noise_rel_per_sqrt_h)
+                 state_noise_rel_per_sqrt_h: float = 1e-3, bias_tags: tuple[str, ...] = (),
+                 bias0: np.ndarray | None = None) -> None:
+        super().__init__(x0, x0_rel_std, state_noise_rel_per_sqrt_h, bias_tags, bias0)
         self._stages = C.stage_jacobians(NX, ND, len(tags.XMV), _w_of)
-        self._q = np.zeros(N)
+        self._q = np.zeros(self._n)
         self._q[SLICE_X] = self._q_x
         self._q[SLICE_D] = self._q_d
+        self._q[self._bias_cols] = self._q_b
+        # disturbances, samples and bias states: identity rows unless a sample is drawn
+        self._copy_rows = np.arange(NX, self._n)
 
     def predict(self, xmv: np.ndarray, gas_sample_offset: int | None, product_sample_offset: int | None) -> None:
         """As ``ReferenceEKF.predict``."""
@@ -392,7 +464,7 @@ class PlantEKF(ReferenceEKF):
         if not sampled:
             P_new = C.transform_covariance_plain(P, powers[STEPS_PER_SCAN])
         else:
-            lin, lin_rows, src = [powers[STEPS_PER_SCAN]], [_X_ROWS], np.arange(N)
+            lin, lin_rows, src = [powers[STEPS_PER_SCAN]], [_X_ROWS], np.arange(self._n)
             for offset, group in sampled:
                 y_j, h_j = self._out(traj[offset - 1], d)
                 rows_p, rows_s = NX + ND + group, NX + ND + NA + group
@@ -403,9 +475,9 @@ class PlantEKF(ReferenceEKF):
                 s_new[rows_p] = y_j[0][_ANALYZED[group]]
                 q[rows_p] = _SAMPLE_REGULARIZATION
             lin_rows = np.concatenate(lin_rows)
-            copy = np.setdiff1d(_COPY_ROWS, lin_rows)
+            copy = np.setdiff1d(self._copy_rows, lin_rows)
             P_new = C.transform_covariance(P, lin_rows, np.vstack(lin), NX + ND, copy, src[copy])
-        P_new.reshape(-1)[:: N + 1] += q  # the diagonal, as a view
+        P_new.reshape(-1)[:: self._n + 1] += q  # the diagonal, as a view
         self.filter.x = s_new
         self.filter.P = P_new
         self.step += STEPS_PER_SCAN
@@ -418,7 +490,12 @@ class PlantEKF(ReferenceEKF):
         hc = h_full.T[_CONT]  # (22, 59)
         resid = np.concatenate([y[_CONT] - y_model[0][_CONT], y[_ANALYZED[shown]] - s[NX + ND + NA + shown]])
         r = np.concatenate([_NOISE_VAR[_CONT], _NOISE_VAR[_ANALYZED[shown]]])
-        x_new, P_new = C.joseph_update(s, self.filter.P, hc, NX + ND, NX + ND + NA + shown, resid, r)
+        if self._bias_cols.size:  # a biased tag reads h_j(x, d) + b_j
+            resid[self._bias_rows] -= s[self._bias_cols]
+            x_new, P_new = C.joseph_update(s, self.filter.P, hc, NX + ND, NX + ND + NA + shown, resid, r,
+                                           self._bias_rows, self._bias_cols)
+        else:
+            x_new, P_new = C.joseph_update(s, self.filter.P, hc, NX + ND, NX + ND + NA + shown, resid, r)
         self.filter.x = x_new
         self.filter.P = 0.5 * (P_new + P_new.T)
         self._project()
@@ -447,7 +524,6 @@ class PlantEKF(ReferenceEKF):
 
 
 _X_ROWS = np.arange(NX)
-_COPY_ROWS = np.arange(NX, N)  # disturbances and samples: identity unless a sample is drawn
 _SHOWN = {(g, p): np.concatenate([_GAS if g else [], _PRODUCT if p else []]).astype(int)
           for g in (False, True) for p in (False, True)}
 

@@ -20,7 +20,8 @@ as ``estimation.ekf.ReferenceEKF`` (filterpy), computed with its structure.
   only the m = 22..41 measurement columns are multiplied:
   (I - KH) P = P - K (HP) and [(I - KH) P](I - KH)' + K R K' = Q - (Q H' - K R) K' for
   Q = (I - KH) P. H is the continuous outputs' Jacobian on the [x, d] columns and a
-  selection of the shown samples.
+  selection of the shown samples; with sensor-bias states, the biased tags' rows also
+  select their bias column (the measurement h_j + b_j).
 * **Projection**: the reference's QP, min ||u||^2 subject to the violated bounds on
   s^ + L u (P = L L'), has the solution u = L_W' mu on its active set W, so the projected
   estimate is s^ + P_(:,W) mu with P_WW mu = b_W (the estimate projection of Simon & Chia
@@ -170,21 +171,32 @@ def transform_covariance_plain(P: np.ndarray, A: np.ndarray) -> np.ndarray:
 
 
 def joseph_update(s: np.ndarray, P: np.ndarray, hc: np.ndarray, ncols: int, shown: np.ndarray,
-                  resid: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                  resid: np.ndarray, r: np.ndarray, bias_rows: np.ndarray | None = None,
+                  bias_cols: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """filterpy's EKF update with H = [[hc on the first ``ncols`` columns], [selection of
     ``shown``]] and R = diag(r): the state and the Joseph-form covariance (not yet
     symmetrized). P is taken as symmetric (P H' = (H P)'; the predicted P is symmetric to
     round-off), and K' = S^-1 (H P) from S's Cholesky factor and its triangular inverse
     (LAPACK dpotrf, dtrtri) instead of filterpy's explicit inverse: the same K to
-    round-off, in a third of the time of numpy's inv and a solve at this size."""
+    round-off, in a third of the time of numpy's inv and a solve at this size.
+
+    ``bias_rows``/``bias_cols`` (distinct rows of hc, sensor-bias states): H's row
+    bias_rows[i] also has a 1 in column bias_cols[i], so H P gains P's row bias_cols[i]
+    there and H P H' (and Q H') the column bias_cols[i] of H P (of Q). None: no such rows,
+    the arithmetic exactly as without the arguments."""
     nc = hc.shape[0]
     m = nc + shown.size
+    bias = bias_rows is not None and len(bias_rows) > 0
     hp = np.empty((m, P.shape[0]))  # H P
     np.matmul(hc, P[:ncols], out=hp[:nc])
     hp[nc:] = P[shown]
+    if bias:
+        hp[bias_rows] += P[bias_cols]
     S = np.empty((m, m))  # H P H' + R
     np.matmul(hp[:, :ncols], hc.T, out=S[:, :nc])
     S[:, nc:] = hp[:, shown]
+    if bias:
+        S[:, bias_rows] += hp[:, bias_cols]
     S.reshape(-1)[:: m + 1] += r
     c, info = _dpotrf(S, lower=1)
     if info == 0:
@@ -197,6 +209,8 @@ def joseph_update(s: np.ndarray, P: np.ndarray, hc: np.ndarray, ncols: int, show
     qht = np.empty((P.shape[0], m))  # Q H' - K R
     np.matmul(Q[:, :ncols], hc.T, out=qht[:, :nc])
     qht[:, nc:] = Q[:, shown]
+    if bias:
+        qht[:, bias_rows] += Q[:, bias_cols]
     qht -= kt.T * r
     Q -= qht @ kt
     return x, Q

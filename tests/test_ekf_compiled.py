@@ -19,6 +19,7 @@ import pytest
 from estimation import ekf as E
 from estimation import ekf_compiled as C
 from tep_casadi.disturbances import IdvEvent, IdvSchedule
+from tep_casadi.faults import Fault, FaultKind, FaultSchedule
 from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator
 from tep_casadi.regulatory.controller import REFERENCE
 
@@ -29,18 +30,25 @@ FLOOR = 1e-6
 
 
 def _vectors(e: E.Estimate) -> dict[str, np.ndarray]:
-    return {"x": e.x, "disturbances": np.array(list(e.disturbances.values())), "pending": e.pending_sample,
-            "shown": e.shown_sample, "std": e.std}
+    out = {"x": e.x, "disturbances": np.array(list(e.disturbances.values())), "pending": e.pending_sample,
+           "shown": e.shown_sample, "std": e.std}
+    if e.sensor_bias:  # the std of the bias states is in "std" (their last entries)
+        out["sensor_bias"] = np.array(list(e.sensor_bias.values()))
+    return out
 
 
-def _compare_over(hours: float) -> dict[str, float]:
-    """Run both filters scan by scan over an S1-like closed-loop record (IDV 1 from 1 h)
-    and return the largest scaled difference by group (the module's norm; must stay <= 1)."""
-    sim = ClosedLoopSimulator(IdvSchedule((IdvEvent(1, 1.0, 1.0),)), horizon_h=hours, configuration=REFERENCE)
+def _compare_over(hours: float, bias_tags: tuple[str, ...] = (), faults: FaultSchedule = FaultSchedule()
+                  ) -> dict[str, float]:
+    """Run both filters scan by scan over an S1-like closed-loop record (IDV 1 from 1 h;
+    ``faults`` on its instruments; ``bias_tags`` given bias states) and return the
+    largest scaled difference by group (the module's norm; must stay <= 1)."""
+    sim = ClosedLoopSimulator(IdvSchedule((IdvEvent(1, 1.0, 1.0),)), horizon_h=hours, configuration=REFERENCE,
+                              faults=faults)
     rec = sim.advance(int(round(hours * 100)))
-    ref, fast = E.ReferenceEKF(), E.PlantEKF()
+    ref, fast = E.ReferenceEKF(bias_tags=bias_tags), E.PlantEKF(bias_tags=bias_tags)
     due = (sim.plant.gas_due, sim.plant.product_due)
-    worst = dict.fromkeys(("x", "disturbances", "pending", "shown", "std"), 0.0)
+    worst = dict.fromkeys(("x", "disturbances", "pending", "shown", "std") + (("sensor_bias",) if bias_tags else ()),
+                          0.0)
     projected = 0
     for i in range(rec.steps.size // E.STEPS_PER_SCAN):
         rows = slice(i * E.STEPS_PER_SCAN, (i + 1) * E.STEPS_PER_SCAN)
@@ -48,6 +56,7 @@ def _compare_over(hours: float) -> dict[str, float]:
         b = E.filter_record(fast, rec.steps[rows], rec.y[rows], rec.xmv[rows], *due)[-1]
         assert a.projected == b.projected, f"scan {i}"
         projected += a.projected
+        assert list(a.sensor_bias) == list(b.sensor_bias) == list(bias_tags)
         for name, u in _vectors(a).items():
             v = _vectors(b)[name]
             worst[name] = max(worst[name], float(np.abs(v - u).max() / (REL * max(np.abs(u).max(), FLOOR))))
@@ -59,6 +68,16 @@ def test_compiled_ekf_equals_reference_over_3_h(capsys):
     worst = _compare_over(3.0)
     with capsys.disabled():
         print("\nPlantEKF vs ReferenceEKF over 3 h, max|a - b| / (1e-9 max(max|b|, 1e-6)):", worst)
+    assert max(worst.values()) <= 1.0, worst
+
+
+def test_compiled_ekf_equals_reference_with_a_bias_state(capsys):
+    """The same agreement with a reactor-pressure bias state, over 2 h in which that
+    transmitter reads 300 kPa low from 1.5 h (the bias state moves from 0 to the offset)."""
+    faults = FaultSchedule((Fault(FaultKind.SENSOR_BIAS, "reactor_pressure", 1.5, None, -300.0),))
+    worst = _compare_over(2.0, ("reactor_pressure",), faults)
+    with capsys.disabled():
+        print("\nPlantEKF vs ReferenceEKF with a reactor-pressure bias state over 2 h:", worst)
     assert max(worst.values()) <= 1.0, worst
 
 
