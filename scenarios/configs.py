@@ -55,11 +55,14 @@ class Config:
     shadow_start: ShadowStart | None = None
     model: ModelConfig | None = None
     operating_target: bool = True  # the summary reports operating-target deviations (off: Table 2's ablation)
+    bias_tags: tuple[str, ...] = ()  # transmitters the EKF gives a bias state (estimation.ekf; EKF starts only)
 
     def __post_init__(self) -> None:
         supervised = self.supervision is not Supervision.NONE
         if supervised != (self.validator is not None) or supervised != (self.shadow_start is not None):
             raise ValueError(f"configuration {self.name}: validator and shadow start go with a supervisor")
+        if self.bias_tags and self.shadow_start is not ShadowStart.EKF:
+            raise ValueError(f"configuration {self.name}: bias states belong to the EKF start")
         if (self.supervision is Supervision.MODEL) != (self.model is not None):
             raise ValueError(f"configuration {self.name}: a model goes with model supervision")
 
@@ -93,6 +96,7 @@ def _scripted(name: str, validator: ValidatorMode, start: ShadowStart) -> Config
     return Config(name, Regulatory.BASELINE, Supervision.SCRIPTED, validator, start)
 
 
+BIAS_TAGS = ("reactor_pressure",)
 BASELINE_CONFIG = Config("baseline", Regulatory.BASELINE, Supervision.NONE)
 REFERENCE_CONFIG = Config("reference", Regulatory.REFERENCE, Supervision.NONE)
 # the scripted supervisor over the baseline: the full validator with its shadow from the
@@ -111,6 +115,13 @@ BUILT_IN: tuple[Config, ...] = (
     # (and the validator's) from the EKF estimate or from the true state
     Config("search", Regulatory.BASELINE, Supervision.SEARCH, ValidatorMode.FULL, ShadowStart.EKF),
     Config("search-oracle", Regulatory.BASELINE, Supervision.SEARCH, ValidatorMode.FULL, ShadowStart.ORACLE),
+    # the same two EKF-backed supervisors with a bias state on the reactor-pressure
+    # transmitter, the one instrumented tag whose bias was measured observable
+    # (docs/estimation.md, "Sensor-bias states"): estimation that sees faults
+    Config("scripted-bias", Regulatory.BASELINE, Supervision.SCRIPTED, ValidatorMode.FULL, ShadowStart.EKF,
+           bias_tags=BIAS_TAGS),
+    Config("search-bias", Regulatory.BASELINE, Supervision.SEARCH, ValidatorMode.FULL, ShadowStart.EKF,
+           bias_tags=BIAS_TAGS),
 )
 
 

@@ -228,8 +228,8 @@ class TrueStart:
         return self._sim.faults.held_at(self._state.time_h, self._sim.held_values)
 
 
-def _source(start: ShadowStart, sim: ClosedLoopSimulator) -> ShadowSource:
-    return EstimatedStart(sim) if start is ShadowStart.EKF else TrueStart(sim)
+def _source(start: ShadowStart, sim: ClosedLoopSimulator, bias_tags: tuple[str, ...] = ()) -> ShadowSource:
+    return EstimatedStart(sim, bias_tags) if start is ShadowStart.EKF else TrueStart(sim)
 
 
 def supervisor_for(config: Config, scenario: Scenario, seed: int, model: ModelOptions | None = None) -> Supervisor:
@@ -303,7 +303,7 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
     if not config.supervised:
         raise CampaignError(f"configuration {config.name} has no supervisor: run it with run_episode")
     sim = simulator_for(scenario, seed, config.regulatory.configuration, horizon_h)
-    source = _source(start or config.shadow_start, sim)
+    source = _source(start or config.shadow_start, sim, config.bias_tags)
     t0 = time.perf_counter()
     run = run_loop(sim, scenario.setpoints, supervisor or supervisor_for(config, scenario, seed),
                    settings or ValidatorSettings(mode=config.validator), policy, source,
