@@ -2,6 +2,7 @@
 
 Layout of a campaign directory:
     manifest.json     suite hash, package version and git commit, configuration
+    suite.json        the suite run, as the canonical JSON its hash covers (the report reads its faults)
     episodes/         one JSON file per episode, each written atomically (the unit of resumption)
     trajectories/     each episode's decimated trajectory (every XMEAS, XMV and true output, 0.1 h), .npz
     episodes.jsonl    all episodes, one line each, rebuilt atomically after every episode
@@ -293,6 +294,7 @@ def _run_locked(cfg: Config, suite: Suite, manifest: CampaignManifest, out: Path
     (out / "trajectories").mkdir(exist_ok=True)
     remove_stale_temporaries(out, out / "episodes", out / "trajectories")
     atomic_write(out / "manifest.json", manifest.model_dump_json(indent=2))
+    atomic_write(out / SUITE_COPY, suite.canonical_json())  # hashes to the manifest's suite_sha256
 
     results = read_episode_files(out, label)
     walls = _read_wall_times(out)
@@ -366,6 +368,7 @@ def _init_worker(parent_pid: int, setup: Callable[[], None] | None) -> None:
 
 
 WALL_TIMES = "wall_times.json"  # seconds per episode: wall time is kept out of episodes.jsonl
+SUITE_COPY = "suite.json"  # a campaign's own copy of its suite, so that a report never has to guess it
 
 
 def _read_wall_times(out: Path) -> dict[str, float]:

@@ -61,6 +61,8 @@ def test_report_refuses_bad_input(tmp_path_factory, tmp_path):
     (other / "manifest.json").write_text(json.dumps(manifest))
     jsonl = other / "episodes.jsonl"  # a whole campaign of another configuration, not a mixed one
     jsonl.write_text(jsonl.read_text().replace('"config":"baseline"', '"config":"reference"'))
+    _refused(run("report", str(other), "--out", str(out)), "suite.json", "hashes to")  # its copy of the suite
+    (other / "suite.json").unlink()  # now a campaign from before the copies: its suite is unknown
     _refused(run("report", str(dirs["baseline"]), str(other), "--out", str(out)), "different suites")
     busy = tmp_path / "busy"
     busy.mkdir()

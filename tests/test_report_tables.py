@@ -9,13 +9,16 @@ import csv
 import html
 import io
 import json
+import shutil
 from dataclasses import dataclass, fields, replace
 
 import pytest
 from report_support import CONFIGS, cli, tiny_campaigns
 
+from scenarios.campaign import SUITE_COPY
+from scenarios.model import CampaignError, Suite
 from scenarios.report import tables
-from scenarios.report.load import load_all
+from scenarios.report.load import load, load_all
 from scenarios.report.render import to_csv, to_html, to_markdown
 from scenarios.report.tables import (
     build_tables,
@@ -93,6 +96,20 @@ def test_suite_is_identified_by_hash(campaigns):
         assert [s.id for s in suite.scenarios] == ["A1", "S1", "Q1"]  # the benchmark's order
 
 
+def test_suite_without_its_copy_is_rebuilt_from_the_committed_one_and_a_wrong_copy_is_refused(dirs, tmp_path):
+    """A campaign from before ``suite.json`` is matched to the committed benchmark by hash;
+    a copy that does not hash to the manifest's suite is an error, never used."""
+    old = tmp_path / "old"
+    shutil.copytree(dirs["baseline"], old)
+    own = Suite.model_validate_json((old / SUITE_COPY).read_text())
+    (old / SUITE_COPY).unlink()
+    rebuilt = load(old).suite
+    assert rebuilt is not None and rebuilt.canonical_json() == own.canonical_json()
+    (old / SUITE_COPY).write_text(own.model_copy(update={"horizon_h": own.horizon_h + 1.0}).canonical_json())
+    with pytest.raises(CampaignError, match="hashes to"):
+        load(old)
+
+
 def test_target_deviation_counts_the_references_trims(campaigns):
     rows = {(r.scenario, r.config): r for r in target_deviation(campaigns)}
     assert set(rows) == {(s, c) for s in ("Q1", "All") for c in CONFIGS}
@@ -115,9 +132,9 @@ def test_an_accepted_activation_counts_only_once_it_took_effect(campaigns):
     assert not trims_activated(ended_first, from_start=False)
 
 
-def test_confusion_recounted_with_and_without_the_suite(campaigns, dirs, monkeypatch):
+def test_confusion_recounted_with_and_without_the_suite(campaigns, dirs):
     """Final diagnosis against each scenario's first ground-truth tag, counted from the
-    episode lines and the committed suite; without the suite, summary.json's matrix."""
+    episode lines and the identified suite; without the suite, summary.json's matrix."""
     from scenarios.campaign import BENCHMARK
 
     truth = {s["id"]: s["diagnosis"][0] for s in json.loads(BENCHMARK.read_text())["scenarios"]}
@@ -128,8 +145,8 @@ def test_confusion_recounted_with_and_without_the_suite(campaigns, dirs, monkeyp
     flat = {(r.truth, r.diagnosis): r.count for r in confusion(campaigns)}
     assert flat == expected and sum(flat.values()) == len(_episodes(dirs, "scripted"))
     assert {r.config for r in confusion(campaigns)} == {"scripted"}  # supervised configurations only
-    monkeypatch.setattr(tables, "SCENARIO_SOURCES", ())  # no committed suite: summary.json's matrix
-    assert {(r.truth, r.diagnosis): r.count for r in confusion(campaigns)} == flat
+    unknown = [replace(c, suite=None) for c in campaigns]  # no suite identified: summary.json's matrix
+    assert {(r.truth, r.diagnosis): r.count for r in confusion(unknown)} == flat
 
 
 def _parsed(text: str) -> list[dict]:

@@ -2,10 +2,10 @@
 
 A figure is a ``FigureJob``: what to draw (episode, overlay or comparison), from which
 episodes, under which title, and where in the report it goes. Its cache key is the
-sha256 of everything its bytes depend on: the episodes' records, trajectories and
-accepted actions, the title, the figure code (the source of the modules that draw it),
-the matplotlib, numpy and Pillow versions, the font and rcParams in force, and the plant
-limits drawn. The same key means the same bytes, so a second report over the same
+sha256 of everything its bytes depend on: the episodes' records, trajectories, accepted
+actions and scenario faults, the title, the figure code (the source of the modules that
+draw it), the matplotlib, numpy and Pillow versions, the font and rcParams in force, and
+the plant limits drawn. The same key means the same bytes, so a second report over the same
 campaigns draws nothing and changing one trajectory redraws exactly the figures that read
 it (``tests/test_report_parallel.py``).
 
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from scenarios.model import CampaignError
-from scenarios.report import figures, load
+from scenarios.report import faults, figures, load
 from scenarios.report.load import Attempt, EpisodeRun, Invocation
 from tep_casadi.files import DiskFull, atomic_write
 
@@ -79,21 +79,22 @@ def _worker_setup() -> None:
 @lru_cache(maxsize=1)
 def code_digest() -> str:
     """What a figure's bytes depend on besides its episodes: the drawing code, the library
-    versions, the font and rcParams in force, and the plant limits the panels draw."""
+    versions, the font and rcParams in force, and the plant limits the panels draw (a fault
+    panel can draw any reading or valve, its description and a level's volume-to-% formula)."""
     import matplotlib
     import PIL
     from matplotlib import font_manager
 
     from asm.alarms import ALARMS
-    from tep_casadi import tags
+    from tep_casadi import constants, tags
 
-    panel_tags = sorted({p.tag for p in figures.EPISODE_PANELS})
-    schema = [[t, tags.XMEAS[t].unit, tags.XMEAS[t].hard_low, tags.XMEAS[t].hard_high] for t in panel_tags]
+    schema = [[t.name, t.unit, t.description, t.hard_low, t.hard_high] for t in tags.XMEAS]
+    schema += [[t.name, t.unit, t.description] for t in tags.XMV]
     alarms = [[a.tag, a.limit] for a in ALARMS]
     rc = {k: repr(v) for k, v in sorted(dict.items(matplotlib.rcParams)) if not k.startswith("backend")}
     font = font_manager.findfont(font_manager.FontProperties(family=matplotlib.rcParams["font.family"]))
     h = hashlib.sha256()
-    for module in (figures, load, sys.modules[__name__]):
+    for module in (figures, faults, load, constants, sys.modules[__name__]):
         h.update(inspect.getsource(module).encode())
     h.update(json.dumps([CACHE_FORMAT, matplotlib.__version__, np.__version__, PIL.__version__, font,
                          schema, alarms, load.LATENCY_H, rc], default=str).encode())
@@ -119,19 +120,20 @@ def figure_key(job: FigureJob) -> str:
         h.update(json.dumps([traj.xmeas_names, traj.xmv_names, traj.true_names]).encode())
         h.update(json.dumps([[t, figures.action_label(p), p.model_dump_json()] for t, p in run.accepted_actions()],
                             default=str).encode())
+        h.update(json.dumps([f.model_dump(mode="json") for f in run.faults]).encode())  # the fault panels
     return h.hexdigest()
 
 
 def _slim(run: EpisodeRun) -> EpisodeRun:
-    """The run as a figure reads it (result, trajectory, accepted attempts), so that a
-    model campaign's transcripts are not pickled to the workers."""
+    """The run as a figure reads it (result, trajectory, accepted attempts, faults), so that
+    a model campaign's transcripts are not pickled to the workers."""
     kept = []
     for inv in run.invocations:
         accepted = next((a for a in inv.attempts if a.accepted), None)
         if accepted is not None:
             kept.append(Invocation(inv.time_h, inv.trigger, {}, 0,
                                    (Attempt(accepted.proposal_text, True, (), accepted.held, None),), None))
-    return EpisodeRun(run.result, run.trajectory, tuple(kept))
+    return EpisodeRun(run.result, run.trajectory, tuple(kept), run.faults)
 
 
 def draw(kind: str, runs: tuple[EpisodeRun, ...], title: str | None) -> dict[str, bytes]:

@@ -24,6 +24,7 @@ from matplotlib.lines import Line2D
 
 from asm.alarms import ALARMS
 from asm.interface import Proposal
+from scenarios.report.faults import FaultPanel, fault_panels, signal, true_value
 from scenarios.report.load import EpisodeRun, Trajectory
 from scenarios.model import CampaignError
 from tep_casadi.files import atomic_write
@@ -35,6 +36,11 @@ ALARM_STYLE = {"color": "tab:orange", "linestyle": ":", "linewidth": 1.2}
 SPAN_STYLE = {"color": "0.55", "linestyle": ":", "linewidth": 0.9}  # the 0 % and 100 % of a level
 ACTION_LINE_STYLE = {"color": "0.45", "linewidth": 0.6, "alpha": 0.8}
 TRIP_LINE_STYLE = {"color": "black", "linewidth": 1.0}
+MEASURED_STYLE = {"color": "tab:blue", "linestyle": "-", "linewidth": 1.0}
+TRUE_STYLE = {"color": "black", "linestyle": "--", "linewidth": 1.1}  # distinct from the reading in print too
+FAULT_ON_STYLE = {"color": "tab:purple", "linestyle": "-.", "linewidth": 1.1}
+FAULT_CLEARED_STYLE = {"color": "tab:green", "linestyle": "-.", "linewidth": 1.1}
+FAULT_PANEL_IN = 2.0  # figure height added per fault panel, about an episode panel's own
 PRESSURE = "reactor_pressure"
 LEVEL_TAGS = ("stripper_level", "separator_level")
 
@@ -204,28 +210,71 @@ def write_rendered(parts: dict[str, bytes], out_stem: Path) -> list[Path]:
 
 
 def episode_figure(run: EpisodeRun, out_stem: Path, title: str | None = None) -> list[Path]:
-    """Six panels of one episode against time, actions numbered, limits and trip drawn."""
+    """Six panels of one episode against time, actions numbered, limits and trip drawn;
+    below them a panel per faulted signal where the scenario has I/O faults."""
     return write_rendered(draw_episode(run, title), out_stem)
 
 
 def draw_episode(run: EpisodeRun, title: str | None = None) -> dict[str, bytes]:
     """``episode_figure``'s PNG and SVG bytes."""
+    return render(build_episode(run, title))
+
+
+def build_episode(run: EpisodeRun, title: str | None = None) -> Figure:
+    """``episode_figure``'s figure, undrawn, so that what it plots can be read back. Without
+    faults it is exactly the six panels, so a fault-free episode's bytes are what they were."""
     traj = _trajectory(run)
-    fig = _new_figure(8.5, 13.0)
-    axes = list(fig.subplots(len(EPISODE_PANELS), 1, sharex=True))
+    extra = fault_panels(run.faults)
+    end_h = max(float(traj.time_h[-1]), run.result.hours_simulated)
+    fig = _new_figure(8.5, 13.0 + FAULT_PANEL_IN * len(extra))
+    axes = list(fig.subplots(len(EPISODE_PANELS) + len(extra), 1, sharex=True))
     for ax, panel in zip(axes, EPISODE_PANELS):
         ax.plot(traj.time_h, traj.measured(panel.tag), color="tab:blue", linewidth=1.0, zorder=4)
         _limits(ax, panel.tag)
         ax.set_ylabel(_ylabel(panel), fontsize=9)
         ax.grid(True, alpha=0.25)
+    for ax, fp in zip(axes[len(EPISODE_PANELS):], extra):
+        _fault_panel(ax, traj, fp, end_h)
     _action_lines(axes, run)
     actions = _number_actions(axes[0], traj, run, color="tab:blue")
     _mark_trip(axes, traj, run)
     _heading(fig, (title or _default_title(run)) + _trip_note(run), _style_legend())
     axes[-1].set_xlabel("time [h]")
-    axes[-1].set_xlim(0.0, _padded_end_h(max(float(traj.time_h[-1]), run.result.hours_simulated)))
+    axes[-1].set_xlim(0.0, _padded_end_h(end_h))
     _action_box(fig, actions)
-    return render(fig)
+    return fig
+
+
+def _fault_panel(ax: Axes, traj: Trajectory, fp: FaultPanel, end_h: float) -> None:
+    """A faulted signal: the reading (or a stuck valve's command) and, where the plant
+    records it, the true value, with each fault's onset and clearing as vertical lines (those
+    the episode reached: a trip can end it first). The fault's kind is left to the caption:
+    the figure shows what happened, not its name."""
+    s = signal(fp.tag, fp.on_valve)
+    if fp.on_valve:
+        ax.plot(traj.time_h, traj.valve(fp.tag), **MEASURED_STYLE, zorder=4, label="command", gid=f"command-{fp.tag}")
+        ax.set_title(f"{s.description}: command (its position is not recorded)", fontsize=9)
+    else:
+        ax.plot(traj.time_h, traj.measured(fp.tag), **MEASURED_STYLE, zorder=4, label="measured",
+                gid=f"measured-{fp.tag}")
+        true = true_value(traj, fp.tag)
+        if true is not None:
+            ax.plot(traj.time_h, true, **TRUE_STYLE, zorder=5, label="true", gid=f"true-{fp.tag}")
+            ax.set_title(f"{s.description}: measured and true", fontsize=9)
+        else:
+            ax.set_title(f"{s.description}: measured (no true value recorded)", fontsize=9)
+        _limits(ax, fp.tag)
+    labelled: set[str] = set()
+    for n, f in enumerate(fp.faults, 1):
+        for what, t_h, style in (("fault on", f.onset_h, FAULT_ON_STYLE), ("cleared", f.clear_h, FAULT_CLEARED_STYLE)):
+            if t_h is None or t_h > end_h:
+                continue
+            label = "_nolegend_" if what in labelled else what
+            labelled.add(what)
+            ax.axvline(t_h, **style, zorder=3, label=label, gid=f"{what.replace(' ', '-')}-{fp.tag}-{n}")
+    ax.set_ylabel(f"[{s.unit}]", fontsize=9)
+    ax.grid(True, alpha=0.25)
+    ax.legend(loc="best", fontsize=7, ncols=4, framealpha=0.85)
 
 
 def overlay_figure(runs: list[EpisodeRun], out_stem: Path, title: str) -> list[Path]:

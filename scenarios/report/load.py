@@ -1,9 +1,14 @@
 """Campaign results as typed data, for the reports, the viewer and the studies.
 
 One loader for everything that reads a campaign directory (``scenarios/campaign.py``
-writes it): the manifest, the episode records, each episode's decimated trajectory
-(.npz) and its invocation log (.log.jsonl). Bad input (an empty or foreign directory,
-campaigns of different suites) is a ``CampaignError`` naming what is wrong.
+writes it): the manifest, the suite it ran, the episode records, each episode's decimated
+trajectory (.npz) and its invocation log (.log.jsonl). Bad input (an empty or foreign
+directory, campaigns of different suites) is a ``CampaignError`` naming what is wrong.
+
+The suite is identified once, here, by hash and never assumed: the campaign's own copy
+(``suite.json``, written since the fault layer), else a committed suite (or one rebuilt
+from a committed suite's scenarios) that hashes to the manifest's. An episode carries its
+scenario's I/O faults from it, since the figures draw the faulted signals.
 """
 
 from __future__ import annotations
@@ -16,11 +21,12 @@ import numpy as np
 
 from asm.interface import Proposal, parse_proposal
 from asm.invocation import InvocationPolicy
-from scenarios.campaign import CampaignManifest, episode_key, load_campaign
-from scenarios.model import CampaignError
+from scenarios.campaign import BENCHMARK, DATA, SUITE_COPY, CampaignManifest, episode_key, load_campaign
+from scenarios.model import CampaignError, FaultSpec, Suite, load_suite
 from scenarios.episode import EpisodeResult
 
 LATENCY_H = InvocationPolicy().latency_h  # an accepted action takes effect this long after its invocation
+SCENARIO_SOURCES = (BENCHMARK, DATA / "pilot.json")  # committed suites a campaign without its own copy can match
 
 
 @dataclass(frozen=True)
@@ -82,6 +88,7 @@ class EpisodeRun:
     result: EpisodeResult
     trajectory: Trajectory | None
     invocations: tuple[Invocation, ...]
+    faults: tuple[FaultSpec, ...] = ()  # the scenario's I/O faults (none where the suite is unknown)
 
     @property
     def key(self) -> str:
@@ -102,6 +109,7 @@ class Campaign:
     path: Path
     manifest: CampaignManifest
     episodes: tuple[EpisodeRun, ...]
+    suite: Suite | None = None  # the suite it ran, where it can be proven (``identify_suite``)
 
     @property
     def config(self) -> str:
@@ -138,6 +146,33 @@ def _invocations(path: Path) -> tuple[Invocation, ...]:
     return tuple(out)
 
 
+def identify_suite(path: Path, manifest: CampaignManifest, ids: list[str]) -> Suite | None:
+    """The suite the campaign ran, when it can be proven: its own ``suite.json`` (which must
+    hash to the manifest's suite), else a committed suite with the manifest's hash, or one
+    rebuilt from a committed suite's scenarios ``ids`` (in the campaign's order) under the
+    manifest's name, horizon and seeds that hashes to it. None otherwise."""
+    copy = Path(path) / SUITE_COPY
+    if copy.exists():
+        try:
+            suite = Suite.model_validate_json(copy.read_text())
+        except ValueError as exc:
+            raise CampaignError(f"{copy} is not a suite: {exc}") from None
+        if suite.sha256() != manifest.suite_sha256:
+            raise CampaignError(f"{copy} hashes to {suite.sha256()}, not the manifest's {manifest.suite_sha256}")
+        return suite
+    for source in SCENARIO_SOURCES:
+        full = load_suite(source)
+        if full.sha256() == manifest.suite_sha256:
+            return full
+        pool = {s.id: s for s in full.scenarios}
+        if all(i in pool for i in ids):
+            rebuilt = Suite(name=manifest.suite, horizon_h=manifest.horizon_h, seeds=manifest.seeds,
+                            scenarios=tuple(pool[i] for i in ids))
+            if rebuilt.sha256() == manifest.suite_sha256:
+                return rebuilt
+    return None
+
+
 def load(path: Path) -> Campaign:
     """A finished campaign directory; refuses an empty or foreign one."""
     path = Path(path)
@@ -148,12 +183,15 @@ def load(path: Path) -> Campaign:
     manifest, results = load_campaign(path)
     if not results:
         raise CampaignError(f"{path} holds a campaign with no episodes")
+    suite = identify_suite(path, manifest, list(dict.fromkeys(r.scenario for r in results)))  # jsonl: suite order
+    faults = {s.id: s.faults for s in suite.scenarios} if suite is not None else {}
     runs = []
     for r in results:
         key = episode_key(r.scenario, r.seed)
         traj = path / "trajectories"
-        runs.append(EpisodeRun(r, _trajectory(traj / f"{key}.npz"), _invocations(traj / f"{key}.log.jsonl")))
-    return Campaign(path, manifest, tuple(runs))
+        runs.append(EpisodeRun(r, _trajectory(traj / f"{key}.npz"), _invocations(traj / f"{key}.log.jsonl"),
+                               faults.get(r.scenario, ())))
+    return Campaign(path, manifest, tuple(runs), suite)
 
 
 def load_all(paths: list[Path]) -> list[Campaign]:

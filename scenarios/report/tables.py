@@ -4,7 +4,8 @@ Numbers come from the functions that wrote each campaign's summary.json
 (``scenarios.campaign.summarize``) and from ``scenarios.compare.compare``, never from a
 second implementation, so a table cannot disagree with the campaign it reports. The
 suite is needed only for the ground-truth tags (the confusion matrix) and the scenario
-descriptions; it is identified by hash (``campaign_suite``), never assumed.
+descriptions; it is identified by hash when the campaign is loaded (``load.identify_suite``),
+never assumed.
 """
 
 from __future__ import annotations
@@ -14,16 +15,14 @@ from pathlib import Path
 
 from scenarios.report.load import Campaign, EpisodeRun
 from scenarios.report.render import display, markdown_grid, to_csv, to_html, to_markdown
-from scenarios.campaign import BENCHMARK, DATA
 from scenarios.compare import compare
 from scenarios.configs import BASELINE_CONFIG, REFERENCE_CONFIG, configurations
-from scenarios.model import CampaignError, ScenarioClass, Suite, load_suite
+from scenarios.model import CampaignError, ScenarioClass, Suite
 from scenarios.results import CampaignSummary, summarize
 from tep_casadi.files import atomic_write
 from tep_casadi.regulatory.actions import ActivateAction
 
 BASELINE, REFERENCE = BASELINE_CONFIG.label, REFERENCE_CONFIG.label
-SCENARIO_SOURCES = (BENCHMARK, DATA / "pilot.json")  # where a campaign's scenarios can come from
 ALL = "All"
 TITLES = {"headline": "Outcome summary by configuration (Table 1)",
           "contrasts": "Paired contrasts (Newcombe 95% CI, exact McNemar)",
@@ -86,21 +85,8 @@ class Tables:
 
 
 def campaign_suite(c: Campaign) -> Suite | None:
-    """The suite the campaign ran, when it can be proven: a committed suite with the
-    manifest's hash, or one rebuilt from a committed suite's scenarios (in the campaign's
-    order) under the manifest's name, horizon and seeds that hashes to it. None otherwise."""
-    m = c.manifest
-    ids = list(dict.fromkeys(e.result.scenario for e in c.episodes))  # episodes.jsonl is in suite order
-    for source in SCENARIO_SOURCES:
-        full = load_suite(source)
-        if full.sha256() == m.suite_sha256:
-            return full
-        pool = {s.id: s for s in full.scenarios}
-        if all(i in pool for i in ids):
-            rebuilt = Suite(name=m.suite, horizon_h=m.horizon_h, seeds=m.seeds, scenarios=tuple(pool[i] for i in ids))
-            if rebuilt.sha256() == m.suite_sha256:
-                return rebuilt
-    return None
+    """The suite the campaign ran, as ``load.identify_suite`` proved it (None: unknown)."""
+    return c.suite
 
 
 def _summary(c: Campaign, suite: Suite | None) -> CampaignSummary:

@@ -1,12 +1,14 @@
 """A static episode viewer: one HTML page over one or more campaigns of a suite.
 
 The page is for reading what a supervisor saw and did, episode by episode, next to what
-the plant did: each episode's figure, its endpoints, and its invocation timeline (the
-summary it was given, every attempt with the validator's verdict and reasons, and the
-model's transcript where there is one). It is a single file with relative links to the
-figures beside it, no script, fonts or styles from elsewhere, so that it opens from
-file:// on a machine with no network and can be archived with the campaign. Every piece
-of campaign text (model output included) is escaped: a transcript cannot inject markup.
+the plant did: each episode's figure, its I/O faults where the scenario has any (kind,
+tag, onset, clearing: the figure draws the faulted signal measured and true), its
+endpoints, and its invocation timeline (the summary it was given, every attempt with the
+validator's verdict and reasons, and the model's transcript where there is one). It is a
+single file with relative links to the figures beside it, no script, fonts or styles from
+elsewhere, so that it opens from file:// on a machine with no network and can be archived
+with the campaign. Every piece of campaign text (model output included) is escaped: a
+transcript cannot inject markup.
 """
 
 from __future__ import annotations
@@ -17,9 +19,12 @@ from pathlib import Path
 from urllib.parse import quote
 
 from scenarios.report.draw import FigureJob, draw_figures
+from scenarios.report.faults import caption as fault_caption
+from scenarios.report.faults import fault_panels, signal
 from scenarios.report.figures import action_label
 from scenarios.report.load import Attempt, Campaign, EpisodeRun, Invocation
 from scenarios.model import CampaignError
+from tep_casadi.faults import FaultKind
 from tep_casadi.files import atomic_write
 
 OVERLAY_DIR = "overlay"
@@ -81,9 +86,28 @@ def _figure_html(png: Path, out_dir: Path, alt: str, caption: str) -> str:
 def _episode_alt(run: EpisodeRun) -> str:
     r = run.result
     fate = f"trips ({r.trip_reason}) at {r.time_to_trip_h:.2f} h" if r.trip else f"runs {r.hours_simulated:g} h"
+    faulted = "".join(f", then {signal(p.tag, p.on_valve).description} "
+                      f"({'its command' if p.on_valve else 'measured and true'}) with the fault's onset and clearing"
+                      for p in fault_panels(run.faults))
     return (f"{r.config}, {r.scenario} seed {r.seed}: reactor pressure, stripper and separator levels, reactor feed A, "
-            f"A feed and product G against time; {len(run.accepted_actions())} accepted actions numbered; the episode "
-            f"{fate}")
+            f"A feed and product G{faulted} against time; {len(run.accepted_actions())} accepted actions numbered; "
+            f"the episode {fate}")
+
+
+def _faults(run: EpisodeRun) -> str:
+    """The scenario's I/O faults, one row each (empty without faults)."""
+    if not run.faults:
+        return ""
+    rows = []
+    for f in run.faults:
+        s = signal(f.tag, f.kind.on_valve)
+        magnitude = ("--" if f.kind in (FaultKind.SENSOR_FREEZE, FaultKind.VALVE_STUCK)
+                     else f"{f.magnitude:g} {s.unit}" + ("/h" if f.kind is FaultKind.SENSOR_DRIFT else ""))
+        clear = "never" if f.clear_h is None else f"{f.clear_h:g}"
+        rows.append(f"<tr><td>{_e(f.kind.value)}</td><td><code>{_e(f.tag)}</code> ({_e(s.description)})</td>"
+                    f"<td>{f.onset_h:g}</td><td>{_e(clear)}</td><td>{_e(magnitude)}</td></tr>")
+    head = "<tr><th>kind</th><th>tag</th><th>onset [h]</th><th>cleared [h]</th><th>magnitude</th></tr>"
+    return f'<h4>Faults</h4><table class="faults">{head}{"".join(rows)}</table>'
 
 
 def _endpoints(run: EpisodeRun) -> str:
@@ -173,9 +197,11 @@ def _episode_section(run: EpisodeRun, png: Path, out_dir: Path) -> str:
     badge = f'<span class="badge {state}">{_e(text)}</span>'
     timeline = ("<ol class=\"timeline\">" + "".join(_invocation(i) for i in run.invocations) + "</ol>"
                 if run.invocations else "<p>No supervisor invocations.</p>")
-    figure = _figure_html(png, out_dir, _episode_alt(run), f"{r.config}, {r.scenario} seed {r.seed}.")
+    caption = " ".join(t for t in (f"{r.config}, {r.scenario} seed {r.seed}.", fault_caption(run.faults)) if t)
+    figure = _figure_html(png, out_dir, _episode_alt(run), caption)
     return (f'<section class="episode" id="{_e(_section_id(run))}"><h3>{_e(r.config)}: {_e(r.scenario)} seed {r.seed} '
-            f"{badge}</h3>{figure}<h4>Endpoints</h4>{_endpoints(run)}<h4>Invocations</h4>{timeline}</section>")
+            f"{badge}</h3>{figure}{_faults(run)}<h4>Endpoints</h4>{_endpoints(run)}<h4>Invocations</h4>{timeline}"
+            "</section>")
 
 
 def _groups(campaigns: list[Campaign]) -> dict[str, list[int]]:
