@@ -22,13 +22,25 @@ from tep_casadi.regulatory.closed_loop import SCAN_H
 from tep_casadi.simulator import MAX_RUN_H
 from estimation.whatif import SHADOW_STEP_S
 
-from scenarios.campaign import BENCHMARK, run_campaign
+from scenarios.campaign import BENCHMARK, BENCHMARK_V2, run_campaign
 
 MAX_WHATIF_H = 48.0  # the longest what-if or validator horizon: an episode
 
 from scenarios.configs import BASELINE_CONFIG, BUILT_IN, REFERENCE_CONFIG, ModelOptions, Supervision, config
 from scenarios.episode import simulator_for
 from scenarios.model import load_suite
+
+
+def _cmd_detection(args: argparse.Namespace) -> int:
+    from scenarios.report.detection import study as detection_study
+
+    suite = load_suite(Path(args.suite))
+    if not any(s.faults for s in suite.scenarios):
+        raise plant_cli.BadInput(f"--suite {args.suite}: no scenario has an I/O fault to detect")
+    rows = detection_study(suite, Path(args.out))
+    print(Path(args.out, "detection.md").read_text(), end="")
+    print(f"{len(rows)} episodes", file=sys.stderr)
+    return 0
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -321,6 +333,11 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("--temperature-floor", type=float, default=None, help="temperature margin floor, degC")
     val.add_argument("--out", default=None, help="output directory (default: CAMPAIGN/validator_study)")
     val.set_defaults(func=_cmd_study)
+    det = kinds.add_parser("detection", help="the residuals' and the EKF bias states' detection delay and false flags "
+                                             "per faulted scenario of a suite (reference regulatory layer, no supervisor)")
+    det.add_argument("--suite", default=str(BENCHMARK_V2), help="suite JSON (default: the second benchmark)")
+    det.add_argument("--out", required=True, help="output directory (detection.json, detection.md)")
+    det.set_defaults(func=_cmd_detection)
     step = kinds.add_parser("shadow-step", help="the shadow's 6-h prediction error at a 3.6-s and 7.2-s RK4 step "
                                                 "against 1.8 s, from every start a campaign logged")
     step.add_argument("--campaign", required=True, help="a supervised campaign with the shadow on")

@@ -42,9 +42,11 @@ class Recording:
 
 
 def _forbidden(suite) -> list[re.Pattern]:
-    words = {s.id for s in suite.scenarios} | {f.value for f in FaultKind}
-    words |= {f"class {c.value}" for c in ScenarioClass} | {"scenario", "ground_truth", "ground truth"}
-    pats = [re.compile(rf"\b{re.escape(w)}\b", re.IGNORECASE) for w in sorted(words)]
+    # scenario ids as written (upper case: "m3/h" and the controller's ratios r1-r7 are not ids)
+    pats = [re.compile(rf"\b{re.escape(s.id)}\b") for s in sorted(suite.scenarios, key=lambda s: s.id)]
+    words = {f.value for f in FaultKind} | {f"class {c.value}" for c in ScenarioClass}
+    words |= {"scenario", "ground_truth", "ground truth"}
+    pats += [re.compile(rf"\b{re.escape(w)}\b", re.IGNORECASE) for w in sorted(words)]
     pats += [re.compile(re.escape(s.description), re.IGNORECASE) for s in suite.scenarios]
     return pats
 

@@ -1,0 +1,115 @@
+"""Estimation that sees faults, measured (``tep-asm study detection``).
+
+For every (scenario, seed) of a suite with I/O faults, the plant runs under the
+reference regulatory layer (no supervisor: what the control room records when nobody
+acts) to its horizon or its trip, and two detectors read the measured record only:
+
+* the consistency residuals (``estimation.residuals.ResidualMonitor``, 2-sigma flags on
+  trailing 4-h statistics): the detection delay is the first flag of any residual at or
+  after the first fault's onset; the false-flag rate is the share of monitored samples,
+  summed over residuals, flagged before the first fault or disturbance onset;
+* the EKF's sensor-bias states (``estimation.ekf.PlantEKF(bias_tags=...)``): the delay is
+  the first scan at or after the first onset whose bias estimate exceeds 3 standard
+  deviations on any bias tag; false flags are the scans flagged before it.
+
+This reads the scenario (its onsets), so it lives in the benchmark's report layer; the
+detectors themselves never see it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from asm.loop import BIAS_FLAG_SIGMAS
+from estimation.ekf import PlantEKF, filter_record
+from estimation.residuals import ResidualMonitor
+from scenarios.configs import BIAS_TAGS, Regulatory
+from scenarios.episode import simulator_for
+from scenarios.model import Suite
+from tep_casadi.disturbances import STEP_H
+from tep_casadi.files import atomic_write
+from tep_casadi.regulatory.closed_loop import SCAN_H
+
+
+SUSTAINED_H = 0.25  # the scripted supervisor's "sustained alarm" age (asm.scripted.SUSTAINED_H)
+
+
+@dataclass(frozen=True)
+class DetectionRow:
+    scenario: str
+    seed: int
+    first_onset_h: float
+    ran_to_h: float  # the trip or the horizon
+    residual_delay_h: float | None  # None: never flagged after the onset
+    residual_first: str | None  # which residual flagged first
+    residual_false_flag_rate: float | None  # sustained, before the first onset (None: no monitored sample there)
+    residual_raw_flag_rate: float | None  # any 2-sigma sample, before the first onset
+    bias_delay_h: float | None
+    bias_false_flag_scans: int
+    bias_scans_before_onset: int
+
+
+def _first_onset_h(scenario) -> float:
+    times = [f.onset_h for f in scenario.faults] + [d.onset_h for d in scenario.disturbances if d.magnitude > 0]
+    return min(times) if times else float("inf")
+
+
+def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = BIAS_TAGS) -> DetectionRow:
+    sim = simulator_for(scenario, seed, Regulatory.REFERENCE.configuration, horizon_h)
+    rec = sim.run(int(round(horizon_h / SCAN_H)), scenario.setpoints)
+    fault_h = min((f.onset_h for f in scenario.faults), default=_first_onset_h(scenario))
+    quiet_h = _first_onset_h(scenario)
+    report = ResidualMonitor().evaluate_record(rec)
+    after = report.time_h >= fault_h - 1e-9
+    raw = report.flagged & report.monitored
+    flagged = raw & (report.flagged_for_h() >= SUSTAINED_H - 1e-9)
+    hits = np.flatnonzero(after & flagged.any(axis=1))
+    before = (report.time_h < quiet_h)[:, None] & report.monitored
+    rate = float((flagged & before).sum() / before.sum()) if before.sum() else None
+    raw_rate = float((raw & before).sum() / before.sum()) if before.sum() else None
+    first = None
+    if hits.size:
+        first = report.names[int(np.flatnonzero(flagged[hits[0]])[0])]
+    ekf = PlantEKF(bias_tags=bias_tags)
+    n = (rec.steps.size // 20) * 20
+    ests = filter_record(ekf, rec.steps[:n], rec.y[:n], rec.xmv[:n], sim.plant.gas_due, sim.plant.product_due)
+    t_scan = rec.steps[19:n:20] * STEP_H  # the end of each scan
+    flag = np.array([any(abs(e.sensor_bias[t]) > BIAS_FLAG_SIGMAS * e.sensor_bias_std[t] for t in bias_tags)
+                     for e in ests])
+    b_hits = np.flatnonzero(flag & (t_scan >= fault_h - 1e-9))
+    pre = t_scan < quiet_h
+    return DetectionRow(
+        scenario=scenario.id, seed=seed, first_onset_h=round(fault_h, 4), ran_to_h=round(sim.time_h, 4),
+        residual_delay_h=round(float(report.time_h[hits[0]] - fault_h), 4) if hits.size else None,
+        residual_first=first, residual_false_flag_rate=None if rate is None else round(rate, 5),
+        residual_raw_flag_rate=None if raw_rate is None else round(raw_rate, 5),
+        bias_delay_h=round(float(t_scan[b_hits[0]] - fault_h), 4) if b_hits.size else None,
+        bias_false_flag_scans=int((flag & pre).sum()), bias_scans_before_onset=int(pre.sum()))
+
+
+def study(suite: Suite, out: Path) -> list[DetectionRow]:
+    rows = [detect(s, seed, suite.horizon_h) for s in suite.scenarios if s.faults for seed in suite.seeds]
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "detection.json", json.dumps({"suite": suite.name, "suite_sha256": suite.sha256(),
+                                                    "bias_tags": list(BIAS_TAGS),
+                                                    "rows": [asdict(r) for r in rows]}, indent=1))
+    atomic_write(out / "detection.md", table(rows))
+    return rows
+
+
+def table(rows: list[DetectionRow]) -> str:
+    dash = lambda v, f="{:.2f}": "never" if v is None else f.format(v)  # noqa: E731
+    lines = [f"| scenario | seed | first fault (h) | ran to (h) | residual delay (h, flag held {SUSTAINED_H:g} h) | "
+             "first residual | sustained false-flag rate before onset | raw 2-sigma rate before onset | "
+             "bias-state delay (h) | bias false flags before onset |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        lines.append(f"| {r.scenario} | {r.seed} | {r.first_onset_h:g} | {r.ran_to_h:.2f} | {dash(r.residual_delay_h)} | "
+                     f"{r.residual_first or '-'} | {dash(r.residual_false_flag_rate, '{:.4f}')} | "
+                     f"{dash(r.residual_raw_flag_rate, '{:.4f}')} | "
+                     f"{dash(r.bias_delay_h)} | {r.bias_false_flag_scans}/{r.bias_scans_before_onset} |")
+    return "\n".join(lines) + "\n"
