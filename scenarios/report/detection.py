@@ -24,15 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-from asm.loop import BIAS_FLAG_SIGMAS
-from estimation.ekf import PlantEKF, filter_record
+from asm.loop import BIAS_FLAG_SIGMAS, EstimatedStart
 from estimation.residuals import ResidualMonitor
 from scenarios.configs import BIAS_TAGS, Regulatory
 from scenarios.episode import simulator_for
 from scenarios.model import Suite
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.files import atomic_write
-from tep_casadi.regulatory.closed_loop import SCAN_H
+from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN
 
 
 SUSTAINED_H = 0.25  # the scripted supervisor's "sustained alarm" age (asm.scripted.SUSTAINED_H)
@@ -51,6 +50,7 @@ class DetectionRow:
     bias_delay_h: float | None
     bias_false_flag_scans: int
     bias_scans_before_onset: int
+    filter_restarts: int  # the EKF broke down on a measurement it could not explain and was restarted
 
 
 def _first_onset_h(scenario) -> float:
@@ -60,6 +60,7 @@ def _first_onset_h(scenario) -> float:
 
 def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = BIAS_TAGS) -> DetectionRow:
     sim = simulator_for(scenario, seed, Regulatory.REFERENCE.configuration, horizon_h)
+    source = EstimatedStart(sim, bias_tags)  # the operator's filter, restarted as in an episode if it breaks
     rec = sim.run(int(round(horizon_h / SCAN_H)), scenario.setpoints)
     fault_h = min((f.onset_h for f in scenario.faults), default=_first_onset_h(scenario))
     quiet_h = _first_onset_h(scenario)
@@ -74,10 +75,14 @@ def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = B
     first = None
     if hits.size:
         first = report.names[int(np.flatnonzero(flagged[hits[0]])[0])]
-    ekf = PlantEKF(bias_tags=bias_tags)
-    n = (rec.steps.size // 20) * 20
-    ests = filter_record(ekf, rec.steps[:n], rec.y[:n], rec.xmv[:n], sim.plant.gas_due, sim.plant.product_due)
-    t_scan = rec.steps[19:n:20] * STEP_H  # the end of each scan
+    ests = []
+    for i in range(rec.scan_steps.size):
+        part = rec.scan(i)
+        if part.steps.size < STEPS_PER_SCAN:  # the scan the trip cut short
+            break
+        source.observe(part)
+        ests.append(source.estimate)
+    t_scan = (rec.scan_steps[:len(ests)] + STEPS_PER_SCAN) * STEP_H  # the end of each scan
     flag = np.array([any(abs(e.sensor_bias[t]) > BIAS_FLAG_SIGMAS * e.sensor_bias_std[t] for t in bias_tags)
                      for e in ests])
     b_hits = np.flatnonzero(flag & (t_scan >= fault_h - 1e-9))
@@ -88,7 +93,8 @@ def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = B
         residual_first=first, residual_false_flag_rate=None if rate is None else round(rate, 5),
         residual_raw_flag_rate=None if raw_rate is None else round(raw_rate, 5),
         bias_delay_h=round(float(t_scan[b_hits[0]] - fault_h), 4) if b_hits.size else None,
-        bias_false_flag_scans=int((flag & pre).sum()), bias_scans_before_onset=int(pre.sum()))
+        bias_false_flag_scans=int((flag & pre).sum()), bias_scans_before_onset=int(pre.sum()),
+        filter_restarts=source.restarts)
 
 
 def study(suite: Suite, out: Path) -> list[DetectionRow]:
@@ -105,11 +111,12 @@ def table(rows: list[DetectionRow]) -> str:
     dash = lambda v, f="{:.2f}": "never" if v is None else f.format(v)  # noqa: E731
     lines = [f"| scenario | seed | first fault (h) | ran to (h) | residual delay (h, flag held {SUSTAINED_H:g} h) | "
              "first residual | sustained false-flag rate before onset | raw 2-sigma rate before onset | "
-             "bias-state delay (h) | bias false flags before onset |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "bias-state delay (h) | bias false flags before onset | filter restarts |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         lines.append(f"| {r.scenario} | {r.seed} | {r.first_onset_h:g} | {r.ran_to_h:.2f} | {dash(r.residual_delay_h)} | "
                      f"{r.residual_first or '-'} | {dash(r.residual_false_flag_rate, '{:.4f}')} | "
                      f"{dash(r.residual_raw_flag_rate, '{:.4f}')} | "
-                     f"{dash(r.bias_delay_h)} | {r.bias_false_flag_scans}/{r.bias_scans_before_onset} |")
+                     f"{dash(r.bias_delay_h)} | {r.bias_false_flag_scans}/{r.bias_scans_before_onset} | "
+                     f"{r.filter_restarts} |")
     return "\n".join(lines) + "\n"
