@@ -87,3 +87,13 @@ def test_the_binary_endpoint_is_the_scenarios_own():
     sc = next(s for s in V2.scenarios if s.endpoint is Endpoint.RESTORATION)
     in_constraint_not_restored = _result(sc, 1, "x", True, restored=False)
     assert in_constraint_not_restored.success and not met(in_constraint_not_restored)
+
+
+def test_detection_of_a_biased_pressure_transmitter_by_the_bias_state_and_no_flag_before_it():
+    from scenarios.report.detection import detect
+
+    sc = next(s for s in V2.scenarios if any(f.kind.value == "sensor_bias" for f in s.faults) and not s.disturbances)
+    row = detect(sc, 1, 12.0)
+    assert row.bias_delay_h is not None and row.bias_delay_h <= 0.05  # a few hundred kPa: the first scans
+    assert row.bias_false_flag_scans == 0 and row.bias_scans_before_onset > 100
+    assert row.residual_false_flag_rate == 0.0 and 0.0 < row.residual_raw_flag_rate < 0.15
