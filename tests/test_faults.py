@@ -155,3 +155,10 @@ def test_v2_classes_need_an_endpoint_and_v1_classes_refuse_one(tmp_path):
         path.write_text(json.dumps({"name": "x", "scenarios": [sc]}))
         with pytest.raises(CampaignError, match=message):
             load_suite(path)
+
+
+def test_the_fault_layer_uses_the_closed_loops_scan():
+    from tep_casadi import faults
+    from tep_casadi.regulatory import closed_loop
+
+    assert faults.SCAN_H == closed_loop.SCAN_H
