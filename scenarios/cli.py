@@ -61,8 +61,11 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
                                        for v in verdicts]}))
     else:
         print(table(verdicts))
-        n = sum(len(v.baseline) + len(v.reference) + len(v.oracle) for v in verdicts)
-        print(f"{n} episodes in {wall:.1f} s with {args.workers} workers")
+        n = sum(len(v.baseline) + len(v.reference) for v in verdicts)
+        n_oracle = sum(len(v.oracle) for v in verdicts)
+        read = f" ({n_oracle} search-oracle episodes read from {args.oracle_campaign})" if args.oracle_campaign else ""
+        n += 0 if args.oracle_campaign else n_oracle
+        print(f"{n} episodes in {wall:.1f} s with {args.workers} workers{read}")
     return 0 if all(v.consistent for v in verdicts) else 1
 
 
