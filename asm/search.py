@@ -13,7 +13,7 @@ the production order; holding wins a tie, so it acts only when acting is better.
 
 Its compute budget per invocation is the candidate set: at most
 ``len(SETPOINTS) x len(MOVES) + 2 + len(Procedure) + 1`` = 43 rollouts of the
-validator's horizon (6 h), about 2 s on this machine. It never asks for a shutdown (an
+validator's horizon (6 h), about 3 s on this machine (docs/asm.md). It never asks for a shutdown (an
 ordered shutdown fails every endpoint). On a rejection it proposes its next best.
 
 With its shadow started from the true state (the benchmark's oracle configuration) it is
