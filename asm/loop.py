@@ -94,11 +94,8 @@ class EstimatedStart:
             self._est = est
         else:  # restart the filter at its last good state, as an operator restarts an estimator
             self.restarts += 1
-            if self.bias_tags:  # the bias estimates are part of that state
-                self._ekf = PlantEKF(x0=self._est.x, bias_tags=self.bias_tags,
-                                     bias0=np.array([self._est.sensor_bias[t] for t in self.bias_tags]))
-            else:
-                self._ekf = PlantEKF(x0=self._est.x)
+            bias0 = np.array([self._est.sensor_bias[t] for t in self.bias_tags]) if self.bias_tags else None
+            self._ekf = PlantEKF(x0=self._est.x, bias_tags=self.bias_tags, bias0=bias0)  # biases are part of it
             self._est = self._ekf.estimate()
 
     @property

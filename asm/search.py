@@ -30,14 +30,15 @@ from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, Proposal
 from asm.protocol import Reply, Request
 from asm.scripted import diagnose
 from asm.summary import SummaryDocument
+from asm.validator import ValidatorSettings
 from estimation.whatif import Outcome
 from tep_casadi import tags
 from tep_casadi.regulatory.actions import (Action, ActivateAction, NoAction, Procedure, ProcedureAction, SetpointAction,
                                            setpoint_changes)
 
 MOVES = (-1.0, -0.5, 0.5, 1.0)  # fractions of the per-move limit (asm.interface.MAX_MOVE)
-PRESSURE_FLOOR_KPA = 50.0  # the validator's default floors (asm.validator.ValidatorSettings)
-TEMPERATURE_FLOOR_C = 10.0
+PRESSURE_FLOOR_KPA = ValidatorSettings().pressure_margin_floor_kpa  # the validator's default floors
+TEMPERATURE_FLOOR_C = ValidatorSettings().temperature_margin_floor_c
 GRADE_RESOLUTION_MOL_PCT = 0.5  # one analyzer standard deviation: finer grade differences are ties
 RATE_RESOLUTION_M3H = 0.05  # throughput differences below this are ties
 
@@ -129,7 +130,7 @@ class SearchSupervisor:
                         key=lambda s: s.key)
         # holding first among equals (the last key element), then the candidates' fixed order
         hold_key = next(s.key for s in scored if isinstance(s.action, NoAction))
-        self._ranked = [s for s in scored if s.key < hold_key] or []
+        self._ranked = [s for s in scored if s.key < hold_key]
         best = self._ranked[0].action if self._ranked else NoAction(kind="none")
         return Reply(Proposal(diagnosis=diagnosis, action=best).model_dump_json())
 

@@ -239,7 +239,7 @@ def _col(inp: SummaryInputs, name: str) -> np.ndarray:
 
 
 FLAT_WINDOW_H = 0.25  # a continuous transmitter's noise changes every reading; a quarter-hour unchanged is a freeze
-CONTINUOUS = tags.XMEAS.names[:22]  # XMEAS 1-22; the analyzers hold each sample by design
+CONTINUOUS = tags.CONTINUOUS  # the analyzers hold each sample by design
 
 
 def flat_lined(inp: SummaryInputs) -> list[str]:

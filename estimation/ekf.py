@@ -100,8 +100,7 @@ _SAMPLE_REGULARIZATION = 1e-8
 # moves b_j rather than the plant states (docs/estimation.md, "Sensor-bias states").
 BIAS_INITIAL_STD_SPAN_FRACTION = 0.005
 BIAS_WALK_SPAN_FRACTION_PER_SQRT_H = 0.02
-BIAS_TAGS_ALLOWED = tags.XMEAS.names[: len(tags.CONTINUOUS)]  # the 22 continuous XMEAS
-assert BIAS_TAGS_ALLOWED == tags.CONTINUOUS
+BIAS_TAGS_ALLOWED = tags.CONTINUOUS  # the 22 continuous XMEAS, in XMEAS order
 
 
 def bias_positions(bias_tags) -> tuple[tuple[str, ...], np.ndarray]:

@@ -136,7 +136,7 @@ def _cell(r: EpisodeResult) -> str:
     if r.trip:
         return f"trip {r.time_to_trip_h:.1f} h"
     if r.endpoint_met is not None and not r.endpoint_met:
-        return "ok, not restored" if r.shutdown_ordered is False else "shutdown"
+        return "shutdown" if r.shutdown_ordered else "ok, not restored"
     if r.scenario_class == "Q" and r.grade_offset_mol_pct is not None:
         return f"ok, offset {r.grade_offset_mol_pct:.1f}"
     return f"ok, Pmax {r.peak_reactor_pressure_kpa:.0f}"

@@ -37,6 +37,7 @@ from tep_casadi.faults import HeldFaults
 from tep_casadi.files import atomic_savez, atomic_write
 from tep_casadi.regulatory.closed_loop import SCAN_H, ClosedLoopSimulator, ScanRecord
 from tep_casadi.regulatory.controller import Configuration
+from tep_casadi.regulatory.loops import PRODUCTION_INDEX_PER_M3H
 from tep_casadi.simulator import PlantState
 
 from scenarios.configs import Config, ModelOptions, Supervision
@@ -180,8 +181,6 @@ def endpoints(scenario: Scenario, rec: ScanRecord, horizon_h: float) -> dict:
 def production_endpoints(scenario: Scenario, rec: ScanRecord, horizon_h: float, in_constraint: bool) -> dict:
     """The second suite's production endpoints: the production index at the end against
     its target, the product lost against the commanded rate, and the endpoint itself."""
-    from tep_casadi.regulatory.loops import PRODUCTION_INDEX_PER_M3H
-
     target = PRODUCTION_INDEX_PER_M3H * scenario.production_rate
     fp = rec.diagnostics[:, tags.CONTROLLER_DIAGNOSTICS.index("production_index")]
     t = rec.scan_steps * STEP_H

@@ -29,8 +29,7 @@ from enum import Enum
 import numpy as np
 
 from tep_casadi import tags
-
-SCAN_H = 0.01  # the regulatory scan (36 s); the closed loop's own constant, restated to stay below it
+from tep_casadi.regulatory.loops import SCAN_H  # the regulatory scan (36 s); the closed loop imports this module
 
 
 class FaultKind(str, Enum):
