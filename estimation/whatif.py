@@ -96,13 +96,15 @@ def outcome(loop: ClosedLoopSimulator, rec: ScanRecord, start_step: int) -> Outc
     )
 
 
-def roll_out(loop: ClosedLoopSimulator, action: Action | None, horizon_h: float) -> Outcome:
-    """Apply ``action`` (None: hold) to a closed loop and run it ``horizon_h`` hours."""
+def roll_out(loop: ClosedLoopSimulator, action: Action | None, horizon_h: float,
+             scheduled: Sequence[SetpointChange] = ()) -> Outcome:
+    """Apply ``action`` (None: hold) to a closed loop and run it ``horizon_h`` hours;
+    ``scheduled``: set-point changes already committed, due whatever the action."""
     start = loop.state.step
-    later: tuple[SetpointChange, ...] = ()
+    later: tuple[SetpointChange, ...] = tuple(scheduled)
     if action is not None:
         current = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
-        later = later_steps(action, current, loop.state.time_h)
+        later = tuple(scheduled) + later_steps(action, current, loop.state.time_h)
         if apply(action, loop):
             s = loop.state
             return Outcome(True, None, None, margins(s.true[None, :]), float(s.true[tags.TRUE_OUTPUTS.index(
@@ -144,13 +146,14 @@ class _Inputs:
         self.setpoints[tags.SETPOINTS.index(name)] = value
 
 
-def _plan(action: Action | None, controller: np.ndarray, setpoints: np.ndarray, step: int, n_scans: int) -> _Plan:
+def _plan(action: Action | None, controller: np.ndarray, setpoints: np.ndarray, step: int, n_scans: int,
+          scheduled: Sequence[SetpointChange] = ()) -> _Plan:
     """The inputs ``roll_out`` gives the loop, scan by scan (its order of application)."""
     inputs = _Inputs(controller, setpoints)
-    later: list[SetpointChange] = []
+    later: list[SetpointChange] = sorted(scheduled, key=lambda c: c.time_h)
     if action is not None:
         current = dict(zip(tags.SETPOINTS.names, inputs.setpoints.tolist()))
-        later = sorted(later_steps(action, current, step * STEP_H), key=lambda c: c.time_h)
+        later = sorted(list(scheduled) + list(later_steps(action, current, step * STEP_H)), key=lambda c: c.time_h)
         if apply(action, inputs):
             return _Plan(inputs.controller, np.empty((0, 9)), True)
     rows = np.empty((n_scans, len(tags.SETPOINTS)))
@@ -166,13 +169,14 @@ def _plan(action: Action | None, controller: np.ndarray, setpoints: np.ndarray, 
 def roll_out_batch(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
                    actions: Sequence[Action | None], horizon_h: float = DEFAULT_HORIZON_H,
                    w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S,
-                   faults: HeldFaults = HeldFaults()) -> list[Outcome]:
+                   faults: HeldFaults = HeldFaults(), scheduled: Sequence[SetpointChange] = ()) -> list[Outcome]:
     """``predict`` for many actions from one start, in one call: one shadow, its inputs
     built once for the whole horizon, each copy run through the same compiled loops
     (an hour of scans per call) until it trips. Bit for bit what ``predict`` gives each
     action alone (tests/test_fused.py). CasADi's ``map`` over the copies was measured
     slower here (docs/benchmark.md, "Batched rollouts") and cannot drop a copy that trips."""
-    return roll_out_horizons(start, controller, setpoints, actions, (horizon_h,), w_held, step_s, faults)[0]
+    return roll_out_horizons(start, controller, setpoints, actions, (horizon_h,), w_held, step_s, faults,
+                             scheduled)[0]
 
 
 @dataclass(frozen=True)
@@ -187,17 +191,28 @@ class ShadowPath:
 
 def batched_paths(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
                   actions: Sequence[Action | None], horizon_h: float, w_held: np.ndarray | None = None,
-                  step_s: float = SHADOW_STEP_S, faults: HeldFaults = HeldFaults()) -> list[ShadowPath | None]:
+                  step_s: float = SHADOW_STEP_S, faults: HeldFaults = HeldFaults(),
+                  scheduled: Sequence[SetpointChange] = (),
+                  loop: ClosedLoopSimulator | None = None) -> list[ShadowPath | None]:
     """The shadow under each action from one start (None where the action is a shutdown):
     one shadow, its inputs built once for the whole horizon, each copy run through the
     same compiled loops (an hour of scans per call) until it trips. Its own loop over the
     compiled calls, not ``ClosedLoopSimulator.run`` per copy: recording every copy's whole
     scan record made a batch of 16 no faster than 16 separate rollouts (494 against 438 ms
-    for this loop, measured interleaved)."""
-    stride = shadow_stride(step_s)
+    for this loop, measured interleaved).
+
+    ``scheduled``: set-point changes due in every copy (commitments already made).
+    ``loop``: run copies of this closed loop instead of a shadow (the benchmark's true
+    plant, resumed at ``start``: every copy sees its disturbances and noise); none of its
+    faults may capture a value inside the horizon (a frozen reading or a stuck valve held
+    from an onset depends on the copy's own path)."""
     n_scans = int(round(horizon_h / SCAN_H))
-    plans = [_plan(a, controller, setpoints, start.step, n_scans) for a in actions]
-    loop = shadow_loop(start, controller, setpoints, n_scans * SCAN_H, w_held, step_s, faults)
+    plans = [_plan(a, controller, setpoints, start.step, n_scans, scheduled) for a in actions]
+    if loop is None:
+        loop = shadow_loop(start, controller, setpoints, n_scans * SCAN_H, w_held, step_s, faults)
+    elif loop.faults.captures_within(start.step // STEPS_PER_SCAN, start.step // STEPS_PER_SCAN + n_scans):
+        raise ValueError("a fault captures a value inside the horizon: run each copy on its own")
+    stride = loop.plant.stride
     per_scan = STEPS_PER_SCAN // stride
     chunks, step, done = [], start.step, 0
     while done < n_scans:  # the shared per-call inputs: sizes, analyzer news, plant and fault-layer inputs
@@ -236,11 +251,16 @@ def batched_paths(start: PlantState, controller: np.ndarray, setpoints: np.ndarr
 def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
                       actions: Sequence[Action | None], horizons_h: Sequence[float],
                       w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S,
-                      faults: HeldFaults = HeldFaults()) -> list[list[Outcome]]:
+                      faults: HeldFaults = HeldFaults(), scheduled: Sequence[SetpointChange] = (),
+                      loop: ClosedLoopSimulator | None = None) -> list[list[Outcome]]:
     """``roll_out_batch`` at several horizons at once (outcomes[h][a]): the shadow is
     deterministic and does not depend on its horizon, so a shorter horizon's rollout is
-    the first part of the longest one, which alone is run."""
-    paths = batched_paths(start, controller, setpoints, actions, max(horizons_h), w_held, step_s, faults)
+    the first part of the longest one, which alone is run (``batched_paths``: the
+    scheduled changes and the loop)."""
+    paths = batched_paths(start, controller, setpoints, actions, max(horizons_h), w_held, step_s, faults,
+                          scheduled, loop)
+    if loop is not None:
+        step_s = loop.plant.stride * KERNEL_STEP_S
     g = tags.TRUE_OUTPUTS.index("product_g_true")
     out: list[list[Outcome]] = []
     for h in horizons_h:
@@ -282,11 +302,13 @@ def shadow_loop(start: PlantState, controller: np.ndarray, setpoints: np.ndarray
 
 def predict(estimate: PlantState, controller: np.ndarray, setpoints: np.ndarray, action: Action | None,
             horizon_h: float = DEFAULT_HORIZON_H, w_held: np.ndarray | None = None,
-            step_s: float = SHADOW_STEP_S, faults: HeldFaults = HeldFaults()) -> Outcome:
+            step_s: float = SHADOW_STEP_S, faults: HeldFaults = HeldFaults(),
+            scheduled: Sequence[SetpointChange] = ()) -> Outcome:
     """The nominal closed loop from ``estimate`` (disturbances held at ``w_held``; None =
-    nominal; ``faults`` held) under ``action`` for ``horizon_h`` hours."""
+    nominal; ``faults`` held) under ``action`` for ``horizon_h`` hours, with the
+    ``scheduled`` set-point changes already committed."""
     return roll_out(shadow_loop(estimate, controller, setpoints, horizon_h, w_held, step_s, faults), action,
-                    horizon_h)
+                    horizon_h, scheduled)
 
 
 def state_from_estimate(est, step: int, y_now: np.ndarray, xmv_now: np.ndarray) -> PlantState:

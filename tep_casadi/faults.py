@@ -141,6 +141,12 @@ class FaultSchedule:
                 out[i] = float((valves if f.kind.on_valve else y)[f.index])
         return out
 
+    def captures_within(self, first_scan: int, end_scan: int) -> bool:
+        """Whether a freeze or a stuck valve starts in scans [first_scan, end_scan): its
+        held value is taken from the run's own path then."""
+        return any(f.kind in (FaultKind.SENSOR_FREEZE, FaultKind.VALVE_STUCK) and first_scan <= f.onset_scan < end_scan
+                   for f in self.faults)
+
     def inputs(self, first_scan: int, n: int, held: dict[int, float]) -> FaultInputs:
         scans = first_scan + np.arange(n)
         nx, nu = len(tags.XMEAS), len(tags.XMV)
