@@ -259,12 +259,19 @@ def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.n
     scheduled changes and the loop)."""
     paths = batched_paths(start, controller, setpoints, actions, max(horizons_h), w_held, step_s, faults,
                           scheduled, loop)
-    if loop is not None:
-        step_s = loop.plant.stride * KERNEL_STEP_S
+    stride = shadow_stride(step_s) if loop is None else loop.plant.stride
+    return path_outcomes(paths, start, horizons_h, stride)
+
+
+def path_outcomes(paths: Sequence[ShadowPath | None], start: PlantState, horizons_h: Sequence[float],
+                  stride: int) -> list[list[Outcome]]:
+    """What each path shows over each horizon from its start (outcomes[h][a]); a path of
+    None is a shutdown. A horizon is the first rows of the path: at ``stride`` kernel steps
+    a row, 20 kernel steps a scan."""
     g = tags.TRUE_OUTPUTS.index("product_g_true")
     out: list[list[Outcome]] = []
     for h in horizons_h:
-        rows = int(round(h / SCAN_H)) * (STEPS_PER_SCAN // shadow_stride(step_s))
+        rows = int(round(h / SCAN_H)) * (STEPS_PER_SCAN // stride)
         row: list[Outcome] = []
         for path in paths:
             if path is None:

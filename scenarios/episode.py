@@ -194,11 +194,13 @@ def production_endpoints(scenario: Scenario, rec: ScanRecord, horizon_h: float, 
             "lost_production_m3": round(lost, 6)}
 
 
-def simulator_for(scenario: Scenario, seed: int, regulatory: Configuration, horizon_h: float) -> ClosedLoopSimulator:
-    """The true plant of (scenario, seed) under ``regulatory``, production rate commanded."""
+def simulator_for(scenario: Scenario, seed: int, regulatory: Configuration, horizon_h: float,
+                  fault_held: dict[int, float] | None = None) -> ClosedLoopSimulator:
+    """The true plant of (scenario, seed) under ``regulatory``, production rate commanded
+    (``fault_held``: what its fault layer already holds, for a plant resumed mid-episode)."""
     schedule = IdvSchedule(tuple(IdvEvent(d.channel, d.magnitude, d.onset_h) for d in scenario.disturbances))
     sim = ClosedLoopSimulator(schedule, horizon_h=horizon_h, configuration=regulatory, noise_seed=float(seed),
-                              faults=scenario.fault_schedule())
+                              faults=scenario.fault_schedule(), fault_held=fault_held)
     sim.set_setpoint("production_rate", scenario.production_rate)
     return sim
 
@@ -299,10 +301,24 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
     """One episode under the baseline regulatory layer with the ASM layer on top
     (``supervisor``: the configuration's own by default; ``start`` overrides where the
     shadow starts)."""
+    return supervised_run(scenario, seed, config, horizon_h, supervisor, settings, policy, log_path, trajectory_path,
+                          start)[0]
+
+
+def supervised_run(scenario: Scenario, seed: int, config: Config, horizon_h: float = 48.0,
+                   supervisor: Supervisor | None = None, settings: ValidatorSettings | None = None,
+                   policy: InvocationPolicy = InvocationPolicy(), log_path: Path | None = None,
+                   trajectory_path: Path | None = None, start: ShadowStart | None = None,
+                   watch: Callable[[ShadowSource, ClosedLoopSimulator], ShadowSource] | None = None,
+                   ) -> tuple[EpisodeResult, LoopRun]:
+    """``run_supervised_episode`` with the loop's own record; ``watch`` wraps the shadow
+    source (the benchmark's ground truth reads the true plant at each invocation there)."""
     if not config.supervised:
         raise CampaignError(f"configuration {config.name} has no supervisor: run it with run_episode")
     sim = simulator_for(scenario, seed, config.regulatory.configuration, horizon_h)
     source = _source(start or config.shadow_start, sim, config.bias_tags)
+    if watch is not None:
+        source = watch(source, sim)
     t0 = time.perf_counter()
     run = run_loop(sim, scenario.setpoints, supervisor or supervisor_for(config, scenario, seed),
                    settings or ValidatorSettings(mode=config.validator), policy, source,
@@ -311,7 +327,7 @@ def run_supervised_episode(scenario: Scenario, seed: int, config: Config, horizo
         save_trajectory(trajectory_path, run.record)
     if log_path is not None:
         atomic_write(log_path, "".join(json.dumps(e, separators=(",", ":")) + "\n" for e in run.log))
-    return _result(scenario, seed, config, sim, run.record, horizon_h, t0, run)
+    return _result(scenario, seed, config, sim, run.record, horizon_h, t0, run), run
 
 
 def save_trajectory(path: Path, rec: ScanRecord) -> None:
