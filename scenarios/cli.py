@@ -197,6 +197,47 @@ def _cmd_study(args: argparse.Namespace) -> int:
     return 0 if result.consistent else 1
 
 
+def _cmd_soundness(args: argparse.Namespace) -> int:
+    from scenarios.soundness import Settings, campaign_study, markdown, stress_study, write
+
+    if (args.campaign is None) == (args.stress is None):
+        raise plant_cli.BadInput("study soundness: give exactly one of --campaign DIR and --stress N")
+    if args.stress is not None and args.stress < 1:
+        raise plant_cli.BadInput(f"argument --stress: {args.stress} is not a positive number of proposals")
+    if args.workers < 1:
+        raise plant_cli.BadInput(f"argument --workers: {args.workers} is not a positive count")
+    horizons = _numbers(args.horizons, "--horizons", positive=True)
+    bad = [h for h in horizons if h < SCAN_H or h > MAX_WHATIF_H]
+    if bad:
+        raise plant_cli.BadInput(f"argument --horizons: {bad[0]:g} h is outside one 36-s scan ({SCAN_H:g} h) to "
+                                 f"{MAX_WHATIF_H:g} h")
+    floors = _numbers(args.floors, "--floors", positive=False)
+    if args.temperature_floor is not None and not (math.isfinite(args.temperature_floor)
+                                                   and args.temperature_floor >= 0):
+        raise plant_cli.BadInput(f"argument --temperature-floor: {args.temperature_floor:g} is not a floor >= 0 degC")
+    if args.out:
+        out = Path(args.out)
+    elif args.campaign is not None:
+        out = Path(args.campaign) / "soundness"
+    else:
+        raise plant_cli.BadInput("study soundness --stress: give --out DIR")
+    if out.exists() and not out.is_dir():
+        raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
+    settings = Settings(tuple(horizons), tuple(floors), *(() if args.temperature_floor is None
+                                                          else (args.temperature_floor,)))
+    if args.campaign is not None:
+        if not (Path(args.campaign) / "manifest.json").is_file():
+            raise plant_cli.BadInput(f"argument --campaign: {args.campaign} is not a campaign directory "
+                                     "(no manifest.json)")
+        result = campaign_study(Path(args.campaign), settings, args.workers)
+    else:
+        result = stress_study(args.stress, args.seed, settings, args.workers)
+    write(result, out)
+    print(markdown(result), end="")
+    print(f"written to {out}")
+    return 1 if result.disagreements else 0
+
+
 def _cmd_shadow_step(args: argparse.Namespace) -> int:
     from scenarios.report.load import load
     from scenarios.report.shadow_step import shadow_step_markdown, shadow_step_study, write_shadow_step
@@ -341,6 +382,18 @@ def build_parser() -> argparse.ArgumentParser:
     det.add_argument("--suite", default=str(BENCHMARK_V2), help="suite JSON (default: the second benchmark)")
     det.add_argument("--out", required=True, help="output directory (detection.json, detection.md)")
     det.set_defaults(func=_cmd_detection)
+    snd = kinds.add_parser("soundness", help="the validator against the true counterfactual: every proposal labelled "
+                                             "by rolling the true plant under it and holding")
+    snd.add_argument("--campaign", default=None, help="label a supervised campaign's recorded proposals")
+    snd.add_argument("--stress", type=int, default=None, metavar="N",
+                     help="draw N proposals at the scripted supervisor's invocation instants of both suites")
+    snd.add_argument("--seed", type=int, default=1, help="the stress set's seed")
+    snd.add_argument("--horizons", default="6", help="validator horizons, h (comma-separated)")
+    snd.add_argument("--floors", default="50", help="reactor-pressure margin floors, kPa (comma-separated)")
+    snd.add_argument("--temperature-floor", type=float, default=None, help="temperature margin floor, degC")
+    snd.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
+    snd.add_argument("--out", default=None, help="output directory (default: CAMPAIGN/soundness)")
+    snd.set_defaults(func=_cmd_soundness)
     step = kinds.add_parser("shadow-step", help="the shadow's 6-h prediction error at a 3.6-s and 7.2-s RK4 step "
                                                 "against 1.8 s, from every start a campaign logged")
     step.add_argument("--campaign", required=True, help="a supervised campaign with the shadow on")
