@@ -198,7 +198,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 
 def _cmd_soundness(args: argparse.Namespace) -> int:
-    from scenarios.soundness import Settings, campaign_study, markdown, stress_study, write
+    from scenarios.report.soundness import Settings, campaign_study, markdown, stress_study, write
 
     if (args.campaign is None) == (args.stress is None):
         raise plant_cli.BadInput("study soundness: give exactly one of --campaign DIR and --stress N")
@@ -231,7 +231,12 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
                                      "(no manifest.json)")
         result = campaign_study(Path(args.campaign), settings, args.workers)
     else:
-        result = stress_study(args.stress, args.seed, settings, args.workers)
+        suites = [Path(x) for x in args.suite] if args.suite else None
+        for x in suites or ():
+            if not x.is_file():
+                raise plant_cli.BadInput(f"argument --suite: {x} is not a file")
+        result = stress_study(args.stress, args.seed, settings, args.workers,
+                              *(() if suites is None else (tuple(suites),)))
     write(result, out)
     print(markdown(result), end="")
     print(f"written to {out}")
@@ -388,6 +393,8 @@ def build_parser() -> argparse.ArgumentParser:
     snd.add_argument("--stress", type=int, default=None, metavar="N",
                      help="draw N proposals at the scripted supervisor's invocation instants of both suites")
     snd.add_argument("--seed", type=int, default=1, help="the stress set's seed")
+    snd.add_argument("--suite", action="append", default=None,
+                     help="a suite whose instants the stress set draws at (repeatable; default: both benchmarks)")
     snd.add_argument("--horizons", default="6", help="validator horizons, h (comma-separated)")
     snd.add_argument("--floors", default="50", help="reactor-pressure margin floors, kPa (comma-separated)")
     snd.add_argument("--temperature-floor", type=float, default=None, help="temperature margin floor, degC")

@@ -54,6 +54,8 @@ from scenarios.campaign import BENCHMARK, BENCHMARK_V2, episode_key, worker_pool
 from scenarios.configs import config
 from scenarios.episode import supervised_run
 from scenarios.model import CampaignError, Scenario, Suite, load_suite
+from scenarios.report.load import load
+from scenarios.report.render import to_csv, to_markdown
 from scenarios.stats import wilson
 from scenarios.truth import TruePlant, TrueInstant, Watch, contexts, label
 
@@ -539,8 +541,6 @@ def stress_study(n: int, seed: int, settings: Settings, workers: int = WORKERS,
 
 
 def campaign_study(campaign_dir: Path, settings: Settings, workers: int = WORKERS) -> SoundnessResult:
-    from scenarios.report.load import load
-
     t0 = time.perf_counter()
     camp = load(campaign_dir)
     cfg = config(camp.config)
@@ -586,8 +586,6 @@ def _fmt_rate(r, lo, hi) -> str:
 
 
 def markdown(result: SoundnessResult) -> str:
-    from scenarios.report.render import to_markdown
-
     lines = [f"Soundness of the validator: {result.source}; {len(result.judged)} proposals at {result.instants} "
              f"invocation instants; temperature floor {result.settings.temperature_floor_c:g} degC; "
              f"{result.labelled_per_s:g} proposals labelled and judged per second ({result.wall_s:g} s).", ""]
@@ -650,8 +648,6 @@ def _figure(result: SoundnessResult) -> tuple[bytes, bytes]:
 
 def write(result: SoundnessResult, out_dir: Path) -> dict[str, Path]:
     """soundness.md, soundness.csv, errors.csv, proposals.jsonl, soundness.png/.svg, each atomically."""
-    from scenarios.report.render import to_csv
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     png, svg = _figure(result)

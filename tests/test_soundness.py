@@ -1,0 +1,91 @@
+"""The soundness study (scenarios/report/soundness.py): the stress set is a function of its
+seed, a campaign's recorded verdicts are re-judged identically, the command writes its
+tables, and bad input is one line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import pytest
+
+from scenarios.campaign import BENCHMARK, run_campaign
+from scenarios.model import load_suite
+from scenarios.report.soundness import (FAMILIES, MODES, STARTS, Settings, _admissible, _capture, campaign_study,
+                                        stress_draws)
+
+SERIAL = SimpleNamespace(map=map)  # the study's pool, in this process
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """Two first-suite scenarios (one that needs nothing, one that trips), one seed, 12 h."""
+    suite = load_suite(BENCHMARK)
+    small = suite.model_copy(update={"name": "tiny", "horizon_h": 12.0, "seeds": (1,),
+                                     "scenarios": (suite.scenario("A1"), suite.scenario("S1"))})
+    path = tmp_path_factory.mktemp("suite") / "tiny.json"
+    path.write_text(small.model_dump_json(by_alias=True))
+    return path, small
+
+
+@pytest.fixture(scope="module")
+def instants(tiny):
+    return _capture(tiny[1], "scripted", SERIAL)
+
+
+def _key(draws):
+    return [(i.episode, i.truth.time_h, d.source, d.action.model_dump_json()) for i, d in draws]
+
+
+def test_the_stress_set_is_a_function_of_its_seed(instants):
+    a, b = stress_draws(instants, 30, 11, 6.0), stress_draws(instants, 30, 11, 6.0)
+    assert _key(a) == _key(b) and len(a) == 30
+    assert _key(stress_draws(instants, 30, 12, 6.0)) != _key(a)
+    assert all(_admissible(d.action, i) for i, d in a)  # drawn from the admissible interface
+    assert all(i.truth.time_h + 6.0 <= i.horizon_h + 1e-9 for i, _ in a)  # the horizon fits in the episode
+    assert {d.source for _, d in a} <= set(FAMILIES) and "uniform" in {d.source for _, d in a}
+    assert len({d.source for _, d in a}) >= 3  # adversarial families appear, not only uniform draws
+
+
+def test_the_stress_command_writes_its_tables(tiny, tmp_path):
+    out = tmp_path / "stress"
+    r = subprocess.run([sys.executable, "-m", "scenarios.cli", "study", "soundness", "--stress", "12", "--seed", "3",
+                        "--suite", str(tiny[0]), "--out", str(out), "--workers", "1"],
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr
+    rows = [json.loads(line) for line in (out / "proposals.jsonl").read_text().splitlines()]
+    assert len(rows) == 12
+    assert {(v["mode"], v["start"]) for v in rows[0]["verdicts"]} == {(m.value, s) for m in MODES for s in STARTS}
+    table = (out / "soundness.csv").read_text().splitlines()
+    assert len(table) == 1 + len(MODES) * len(STARTS)
+    assert "false-accept rate" in (out / "soundness.md").read_text()
+    assert (out / "soundness.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_campaigns_recorded_verdicts_are_re_judged_identically(tiny, tmp_path):
+    """The study's consistency check: each recorded proposal, re-judged at the recorded
+    settings from the recorded start, gets the recorded verdict; the re-run episodes equal
+    the recorded lines (else the study refuses)."""
+    out = tmp_path / "camp"
+    run_campaign("scripted", out, tiny[0], workers=1, unfrozen=True)
+    result = campaign_study(out, Settings((6.0,), (50.0,)), workers=1)
+    assert result.recorded and result.reproduced == result.recorded and not result.disagreements
+    assert all(j.source == "recorded" for j in result.judged)
+    assert len(result.judged) >= result.recorded
+
+
+@pytest.mark.parametrize("args, message", [
+    ([], "exactly one of --campaign DIR and --stress N"),
+    (["--stress", "0", "--out", "x"], "--stress: 0 is not a positive number"),
+    (["--stress", "5"], "give --out DIR"),
+    (["--stress", "5", "--out", "x", "--horizons", "0"], "--horizons"),
+    (["--stress", "5", "--out", "x", "--suite", "/nonexistent.json"], "--suite: /nonexistent.json is not a file"),
+    (["--campaign", "/nonexistent"], "not a campaign directory"),
+])
+def test_bad_input_is_one_line_and_exit_2(args, message, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "scenarios.cli", "study", "soundness", *args], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "x").exists()
