@@ -65,6 +65,60 @@ def episode_times(repeats: int = 1) -> dict[str, float]:
             "scripted_over_reference": round(t_scr / t_ref, 2)}
 
 
+LABEL_ACTIONS = (  # eight admissible proposals of the stress set's kinds, labelled at one instant
+    '{"kind":"setpoint","setpoint":"production_rate","value":19.4}',
+    '{"kind":"setpoint","setpoint":"production_rate","value":26.4}',
+    '{"kind":"setpoint","setpoint":"reactor_pressure","value":2791.25}',
+    '{"kind":"setpoint","setpoint":"reactor_temperature","value":115.4}',
+    '{"kind":"setpoint","setpoint":"reactor_level","value":85.0}',
+    '{"kind":"setpoint","setpoint":"stripper_level","value":37.5}',
+    '{"kind":"activate","component":"trims"}',
+    '{"kind":"procedure","procedure":"staged_cut_25"}',
+)
+
+
+def labelling_times(repeats: int = 3) -> dict[str, float]:
+    """Ground-truth labels (scenarios.truth) for eight proposals at one invocation of the
+    issue's episode (4 h into S1 seed 1): the true plant under each and holding over 6 h,
+    in one batched call and one proposal at a time (each with its own holding run, as a
+    labeller without batching pays); and the soundness study's whole judgement of the eight
+    (labels, three shadow starts, both validator modes), per proposal."""
+    from asm.protocol import Reply
+    from asm.validator import ValidatorMode, ValidatorSettings
+    from scenarios.episode import supervised_run
+    from scenarios.report.soundness import Draw, Instant, Settings, judge
+    from scenarios.truth import TruePlant, Watch
+    from asm.protocol import ShadowContext
+    from tep_casadi.regulatory.actions import parse_action
+
+    class Hold:
+        def propose(self, request):
+            return Reply('{"diagnosis":"none","action":{"kind":"none"}}')
+
+    suite = load_suite(BENCHMARK)
+    scenario = suite.scenario(EPISODE[0])
+    cfg = config("scripted-no-validator")
+    watches: list[Watch] = []
+    with threadpool_limits(limits=1):
+        _res, run = supervised_run(scenario, EPISODE[1], cfg, 4.5, Hold(), ValidatorSettings(mode=ValidatorMode.NO_VALIDATOR),
+                                   watch=lambda src, sim: watches.append(Watch(src, sim)) or watches[-1])
+        i = next(n for n, inst in enumerate(watches[0].instants) if inst.time_h >= 4.0 - 1e-9)
+        inst = watches[0].instants[i]
+        plant = TruePlant(scenario, EPISODE[1], cfg.regulatory.configuration, suite.horizon_h)
+        actions = [parse_action(a) for a in LABEL_ACTIONS]
+        plant.outcomes(inst, [None, actions[0]], [6.0])  # load the compiled code
+        batched = best_time_s(lambda: plant.outcomes(inst, [None, *actions], [6.0]), repeats)
+        alone = best_time_s(lambda: [plant.outcomes(inst, [None, a], [6.0]) for a in actions], repeats)
+        instant = Instant(suite.name, scenario, EPISODE[1], cfg.name, suite.horizon_h, inst,
+                          ShadowContext.from_dict(run.log[i]["shadow"]), ())
+        draws = [Draw(a, "bench") for a in actions]
+        whole = best_time_s(lambda: judge(instant, draws, Settings((6.0,), (50.0,))), repeats)
+    n = len(actions)
+    return {"label_8x6h_batched_s": round(batched, 3), "label_8x6h_one_by_one_s": round(alone, 3),
+            "labels_per_s_batched": round(n / batched, 2), "labels_per_s_one_by_one": round(n / alone, 2),
+            "judged_per_s": round(n / whole, 2)}
+
+
 _FIRST_SCAN = """
 import time
 t0 = time.perf_counter()
@@ -166,6 +220,14 @@ def _rows(r: dict) -> list[Row]:
         Row("start-up before the first scan (fresh interpreter, warm cache)", r["startup_s"], "s", "<= 0.3 s",
             r["startup_s"] <= 0.3),
     ]
+    if "labels_per_s_batched" in r:
+        rows.append(Row("ground-truth labels, 8 proposals x 6 h on the true plant, batched", r["labels_per_s_batched"],
+                        "proposals/s", "faster than one by one", r["labels_per_s_batched"] > r["labels_per_s_one_by_one"],
+                        hps(6.0 * 9, r["label_8x6h_batched_s"])))
+        rows.append(Row("the same labels one proposal at a time (each with its holding run)",
+                        r["labels_per_s_one_by_one"], "proposals/s", "-", None, hps(6.0 * 16, r["label_8x6h_one_by_one_s"])))
+        rows.append(Row("soundness judgement (labels, 3 shadow starts, 2 validator modes)", r["judged_per_s"],
+                        "proposals/s", "-", None))
     if "jacobian_compile_s" in r:
         rows.append(Row("sensitivity Jacobians compiled on an empty cache", r["jacobian_compile_s"], "s",
                         "<= 90 s, <= 1.5 GB", r["jacobian_compile_s"] <= 90 and r["jacobian_compile_peak_gb"] <= 1.5))
@@ -191,6 +253,7 @@ def run_all(hours: float = 2.0, repeats: int = 1, compile_fresh: bool = False,
     r.update(validation_ms=asm.validation_ms, validation_in_episode_ms=asm.validation_in_episode_ms,
              summary_ms=asm.summary_ms)
     r.update(episode_times(repeats))
+    r.update(labelling_times())
     r["startup_s"] = round(startup_s(), 3)
     r["simulate_open_loop_2h_wall_s"] = simulate_wall_s(2.0, "open")
     r["simulate_closed_loop_48h_wall_s"] = simulate_wall_s(48.0, "reference")

@@ -172,3 +172,50 @@ def test_importing_a_layer_loads_nothing_above_it(module, absent):
             f"or m.startswith({absent + '.'!r})); print(bad); raise SystemExit(1 if bad else 0)")
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("config_name", ["scripted", "scripted-oracle"])
+def test_only_the_benchmark_reads_the_true_plants_state(monkeypatch, config_name):
+    """At run time, not only in the imports: every read of the true plant's state during a
+    supervised episode (the closed loop's ``state`` and its plant's ``state``) comes from
+    the benchmark (scoring, the oracle's start) or the plant's own layer; none from the
+    decision layer or the estimator. Shadow instances are the layer's own and not watched."""
+    from scenarios import episode
+    from scenarios.campaign import BENCHMARK
+    from scenarios.configs import config
+    from scenarios.model import load_suite
+    from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator
+    from tep_casadi.simulator import PlantSimulator
+
+    readers: list[str] = []
+    true_ids: set[int] = set()
+
+    class SpyPlant(PlantSimulator):
+        def __getattribute__(self, name):
+            if name == "state":
+                readers.append(sys._getframe(1).f_globals.get("__name__", "?"))
+            return super().__getattribute__(name)
+
+    original_state = ClosedLoopSimulator.state
+
+    def state(self):
+        if id(self) in true_ids:
+            readers.append(sys._getframe(1).f_globals.get("__name__", "?"))
+        return original_state.fget(self)
+
+    original_for = episode.simulator_for
+
+    def simulator_for(*args, **kwargs):
+        sim = original_for(*args, **kwargs)
+        true_ids.add(id(sim))
+        sim.plant.__class__ = SpyPlant
+        return sim
+
+    monkeypatch.setattr(ClosedLoopSimulator, "state", property(state))
+    monkeypatch.setattr(episode, "simulator_for", simulator_for)
+    scenario = load_suite(BENCHMARK).scenario("S1")
+    result = episode.run_supervised_episode(scenario, 1, config(config_name), horizon_h=3.0)
+    assert result.invocations >= 1  # the layer was invoked and judged proposals
+    layers = {m.split(".")[0] for m in readers}
+    assert "scenarios" in layers  # the spy sees the benchmark's own reads
+    assert not layers & {"asm", "estimation"}, sorted({m for m in readers if m.split(".")[0] in ("asm", "estimation")})
