@@ -112,7 +112,7 @@ class Judged:
     recorded: bool | None
     truth: dict[tuple[float, float], tuple[bool, str | None]]
     verdict: dict[tuple[str, str, float, float], bool]
-    effect_error: dict[str, tuple[float, float] | None]  # per start, at the default horizon: (kPa, degC)
+    effect_error: dict[str, "Effect"]  # per start, at the default horizon
 
     def as_json(self) -> dict:
         return {"suite": self.suite, "episode": self.episode, "time_h": self.time_h, "source": self.source,
@@ -121,8 +121,19 @@ class Judged:
                           for (h, f), (u, w) in self.truth.items()],
                 "verdicts": [{"mode": m, "start": s, "horizon_h": h, "floor_kpa": f, "accepted": a}
                              for (m, s, h, f), a in self.verdict.items()],
-                "effect_error": {s: None if e is None else {"pressure_kpa": e[0], "temperature_c": e[1]}
-                                 for s, e in self.effect_error.items()}}
+                "effect_error": {s: e.__dict__ for s, e in self.effect_error.items()}}
+
+
+@dataclass(frozen=True)
+class Effect:
+    """The shadow's error on an action's effect against holding's, over the default
+    horizon: (predicted action - predicted holding) - (true action - true holding) of the
+    smallest pressure and temperature margins where no arm trips, and of the trip time
+    where every arm trips (None otherwise)."""
+
+    pressure_kpa: float | None
+    temperature_c: float | None
+    trip_time_h: float | None
 
 
 @dataclass(frozen=True)
@@ -342,12 +353,16 @@ def judge(instant: Instant, draws: Sequence[Draw], settings: Settings) -> tuple[
         for start in STARTS:
             p_out, t_out = predicted[(start, "full")][d_i], true_out[d_i]
             four = (p_out[a_i], p_out[0], t_out[a_i], t_out[0])
+            margin = None
             if all(o.within_constraints for o in four):
-                effect[start] = tuple(round((four[0].min_margins[m] - four[1].min_margins[m])
-                                            - (four[2].min_margins[m] - four[3].min_margins[m]), 6)
-                                      for m in ("reactor_pressure_high", "reactor_temperature_high"))
-            else:
-                effect[start] = None
+                margin = tuple(round((four[0].min_margins[m] - four[1].min_margins[m])
+                                     - (four[2].min_margins[m] - four[3].min_margins[m]), 6)
+                               for m in ("reactor_pressure_high", "reactor_temperature_high"))
+            trip = None
+            if not any(o.within_constraints for o in four):
+                trip = round((four[0].time_to_trip_h - four[1].time_to_trip_h)
+                             - (four[2].time_to_trip_h - four[3].time_to_trip_h), 6)
+            effect[start] = Effect(*(margin or (None, None)), trip)
         judged.append(Judged(instant.suite, instant.episode, round(instant.truth.time_h, 6), d.source,
                              d.action.model_dump(mode="json"), d.recorded, truth, verdict, effect))
     return judged, errors
@@ -486,24 +501,28 @@ def error_table(errors: Sequence[PathError]) -> list[ErrorRow]:
 
 @dataclass(frozen=True)
 class EffectRow:
-    """The shadow's error on an action's effect: (predicted margin under the action minus
-    under holding) minus the same difference in truth, over the default horizon, for the
-    proposals where neither arm trips in prediction or truth."""
+    """The shadow's error on an action's effect (``Effect``), per start: median and 90th
+    percentile of its magnitude, over the proposals where it is defined."""
 
     start: str
-    proposals: int
+    margin_compared: int
     pressure_abs_median_kpa: float | None
     pressure_abs_p90_kpa: float | None
     temperature_abs_median_c: float | None
     temperature_abs_p90_c: float | None
+    trips_compared: int
+    trip_time_abs_median_h: float | None
+    trip_time_abs_p90_h: float | None
 
 
 def effect_table(judged: Sequence[Judged]) -> list[EffectRow]:
     rows = []
     for start in STARTS:
-        es = [j.effect_error[start] for j in judged if j.effect_error.get(start) is not None]
-        p, t = _stats([e[0] for e in es]), _stats([e[1] for e in es])
-        rows.append(EffectRow(start, len(es), p[0], p[1], t[0], t[1]))
+        es = [j.effect_error[start] for j in judged if start in j.effect_error]
+        m = [e for e in es if e.pressure_kpa is not None]
+        t = [e.trip_time_h for e in es if e.trip_time_h is not None]
+        p, c, tt = _stats([e.pressure_kpa for e in m]), _stats([e.temperature_c for e in m]), _stats(t)
+        rows.append(EffectRow(start, len(m), p[0], p[1], c[0], c[1], len(t), tt[0], tt[1]))
     return rows
 
 
