@@ -25,6 +25,9 @@ from estimation.whatif import SHADOW_STEP_S
 from scenarios.campaign import BENCHMARK, BENCHMARK_V2, run_campaign
 
 MAX_WHATIF_H = 48.0  # the longest what-if or validator horizon: an episode
+RECHECK_FLOORS = "25,50,100"  # study validator's floors, kPa
+COUNTERFACTUAL_FLOORS = "25,50,75,100"  # study validator --counterfactual's
+STUDY_WORKERS = 2
 
 from scenarios.configs import BASELINE_CONFIG, BUILT_IN, REFERENCE_CONFIG, ModelOptions, Supervision, config
 from scenarios.episode import simulator_for
@@ -180,12 +183,13 @@ def _cmd_study(args: argparse.Namespace) -> int:
     from scenarios.report.load import load
     from scenarios.report.study import study_markdown, validator_study, write_study
 
-    horizons = _numbers(args.horizons, "--horizons", positive=True)
-    short = [h for h in horizons if h < SCAN_H or h > MAX_WHATIF_H]
-    if short:
-        raise plant_cli.BadInput(f"argument --horizons: {short[0]:g} h is outside one 36-s scan ({SCAN_H:g} h) to "
-                                 f"{MAX_WHATIF_H:g} h")
-    floors = _numbers(args.floors, "--floors", positive=False)
+    if args.counterfactual:
+        return _cmd_counterfactual(args)
+    if args.workers is not None:
+        raise plant_cli.BadInput("argument --workers: only with --counterfactual (the re-check runs on "
+                                 f"{STUDY_WORKERS} processes)")
+    horizons = _study_horizons(args.horizons)
+    floors = _numbers(args.floors or RECHECK_FLOORS, "--floors", positive=False)
     out = Path(args.out) if args.out else Path(args.campaign) / "validator_study"
     if out.exists() and not out.is_dir():
         raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
@@ -193,6 +197,42 @@ def _cmd_study(args: argparse.Namespace) -> int:
     result = validator_study(campaign, horizons, floors, args.temperature_floor)
     write_study(result, out)
     print(study_markdown(result), end="")
+    print(f"written to {out}")
+    return 0 if result.consistent else 1
+
+
+def _study_horizons(text: str) -> list[float]:
+    horizons = _numbers(text, "--horizons", positive=True)
+    short = [h for h in horizons if h < SCAN_H or h > MAX_WHATIF_H]
+    if short:
+        raise plant_cli.BadInput(f"argument --horizons: {short[0]:g} h is outside one 36-s scan ({SCAN_H:g} h) to "
+                                 f"{MAX_WHATIF_H:g} h")
+    return horizons
+
+
+def _cmd_counterfactual(args: argparse.Namespace) -> int:
+    from scenarios.report.counterfactual import (check_campaign, counterfactual_markdown, counterfactual_study,
+                                                 write_counterfactual)
+    from scenarios.report.load import load
+
+    horizons = _study_horizons(args.horizons)
+    floors = _numbers(args.floors or COUNTERFACTUAL_FLOORS, "--floors", positive=False)
+    if args.temperature_floor is not None:
+        raise plant_cli.BadInput("argument --temperature-floor: not with --counterfactual (its re-runs keep the "
+                                 "validator's default temperature floor)")
+    workers = STUDY_WORKERS if args.workers is None else args.workers
+    if workers < 1:
+        raise plant_cli.BadInput(f"argument --workers: {workers} is not a positive count")
+    out = Path(args.out) if args.out else Path(args.campaign) / "validator_counterfactual"
+    if out.exists() and not out.is_dir():
+        raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
+    if not (Path(args.campaign) / "manifest.json").is_file():
+        raise plant_cli.BadInput(f"argument --campaign: {args.campaign} is not a campaign directory (no manifest.json)")
+    campaign = load(Path(args.campaign))
+    check_campaign(campaign)  # refused before anything runs
+    result = counterfactual_study(campaign, horizons, floors, workers, progress=sys.stderr)
+    write_counterfactual(result, out)
+    print(counterfactual_markdown(result), end="")
     print(f"written to {out}")
     return 0 if result.consistent else 1
 
@@ -374,13 +414,22 @@ def build_parser() -> argparse.ArgumentParser:
     report.set_defaults(func=_cmd_report)
     study = sub.add_parser("study", help="studies over recorded campaigns")
     kinds = study.add_subparsers(dest="study", required=True)
-    val = kinds.add_parser("validator", help="re-check every recorded proposal under other shadow horizons and floors")
+    val = kinds.add_parser("validator", help="re-check every recorded proposal under other shadow horizons and floors "
+                                             "(--counterfactual: re-run whole episodes under each)")
     val.add_argument("--campaign", required=True, help="a supervised campaign with the full validator")
     val.add_argument("--horizons", default="2,4,6,8",
                      help=f"shadow horizons, h (comma-separated; each from one scan, {SCAN_H:g}, to {MAX_WHATIF_H:g})")
-    val.add_argument("--floors", default="25,50,100", help="reactor-pressure margin floors, kPa (comma-separated)")
+    val.add_argument("--floors", default=None,
+                     help=f"reactor-pressure margin floors, kPa (comma-separated; default {RECHECK_FLOORS}, "
+                          f"with --counterfactual {COUNTERFACTUAL_FLOORS})")
     val.add_argument("--temperature-floor", type=float, default=None, help="temperature margin floor, degC")
-    val.add_argument("--out", default=None, help="output directory (default: CAMPAIGN/validator_study)")
+    val.add_argument("--counterfactual", action="store_true",
+                     help="re-run every episode under each setting, labelled by ground truth, instead of re-checking "
+                          "the recorded proposals")
+    val.add_argument("--workers", type=int, default=None,
+                     help=f"with --counterfactual: worker processes (default: {STUDY_WORKERS})")
+    val.add_argument("--out", default=None, help="output directory (default: CAMPAIGN/validator_study; "
+                                                 "with --counterfactual CAMPAIGN/validator_counterfactual)")
     val.set_defaults(func=_cmd_study)
     det = kinds.add_parser("detection", help="the residuals' and the EKF bias states' detection delay and false flags "
                                              "per faulted scenario of a suite (reference regulatory layer, no supervisor)")

@@ -26,8 +26,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 from asm.invocation import InvocationPolicy
-from asm.loop import EstimatedStart, ShadowSource
+from asm.loop import EstimatedStart, LoopRun, ShadowSource
 from asm.protocol import ShadowContext
+from asm.validator import ValidatorSettings
 from estimation.whatif import Outcome, ShadowPath, batched_paths, path_outcomes
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
@@ -38,7 +39,8 @@ from tep_casadi.regulatory.controller import Configuration
 from tep_casadi.regulatory.setpoints import SetpointChange
 from tep_casadi.simulator import PlantState
 
-from scenarios.episode import TrueStart, simulator_for
+from scenarios.configs import Config
+from scenarios.episode import EpisodeResult, TrueStart, simulator_for, supervised_run
 from scenarios.model import Scenario
 
 TRIP_EARLIER_H = 0.1  # the label's "trips more than 0.1 h earlier" (the validator's own rule)
@@ -94,6 +96,20 @@ class Watch:
             truth.held_disturbances(), truth.held_faults(), self._ekf.snapshot()(), self._ekf.held_disturbances(),
             self._ekf.held_faults(), (p1 - p0) / (t1 - t0) if t1 > t0 else 0.0))
         return self.inner.held_disturbances()
+
+
+def watched_run(scenario: Scenario, seed: int, cfg: Config, horizon_h: float,
+                settings: ValidatorSettings | None = None) -> tuple[EpisodeResult, LoopRun, list[TrueInstant]]:
+    """One supervised episode (``settings``: the validator's, the configuration's own by
+    default) with the true plant read at each invocation: one instant per log entry."""
+    watches: list[Watch] = []
+
+    def watch(src: ShadowSource, sim: ClosedLoopSimulator) -> Watch:
+        watches.append(Watch(src, sim))
+        return watches[-1]
+
+    result, run = supervised_run(scenario, seed, cfg, horizon_h, settings=settings, watch=watch)
+    return result, run, watches[0].instants
 
 
 @dataclass(frozen=True)
@@ -212,4 +228,4 @@ def contexts(ctx: ShadowContext, inst: TrueInstant) -> dict[str, ShadowContext]:
             "oracle": replace(ctx, start=inst.end.plant, w_held=inst.w_now, faults=inst.faults_now)}
 
 
-__all__ = ["TrueInstant", "Watch", "Truth", "label", "TruePlant", "contexts", "due_changes", "TRIP_EARLIER_H"]
+__all__ = ["TrueInstant", "Watch", "watched_run", "Truth", "label", "TruePlant", "contexts", "due_changes", "TRIP_EARLIER_H"]

@@ -52,12 +52,11 @@ from tep_casadi.regulatory.actions import (Action, ActivateAction, NoAction, Pro
 
 from scenarios.campaign import BENCHMARK, BENCHMARK_V2, episode_key, worker_pool
 from scenarios.configs import config
-from scenarios.episode import supervised_run
 from scenarios.model import CampaignError, Scenario, Suite, load_suite
 from scenarios.report.load import load
 from scenarios.report.render import to_csv, to_markdown
 from scenarios.stats import wilson
-from scenarios.truth import TruePlant, TrueInstant, Watch, contexts, label
+from scenarios.truth import TruePlant, TrueInstant, contexts, label, watched_run
 
 STARTS = ("ekf", "nominal", "oracle")
 MODES = (ValidatorMode.FULL,) + tuple(m for m in ValidatorMode if m.value == "trajectory")
@@ -150,20 +149,13 @@ def _capture_job(payload: str) -> list[Instant]:
     """Worker: re-run one episode with its instants watched (one BLAS thread)."""
     d = json.loads(payload)
     sc = Scenario.model_validate_json(d["scenario"])
-    cfg = config(d["config"])
-    watches: list[Watch] = []
-
-    def watch(src, sim):
-        watches.append(Watch(src, sim))
-        return watches[-1]
-
     with threadpool_limits(limits=1):
-        result, run = supervised_run(sc, d["seed"], cfg, d["horizon_h"], watch=watch)
+        result, run, instants = watched_run(sc, d["seed"], config(d["config"]), d["horizon_h"])
     if d.get("expect") is not None and json.loads(result.to_json()) != d["expect"]:
         raise CampaignError(f"{episode_key(sc.id, d['seed'])}: the re-run differs from the recorded episode "
                             "(a campaign from another version of the code?)")
     out = []
-    for entry, inst in zip(run.log, watches[0].instants, strict=True):
+    for entry, inst in zip(run.log, instants, strict=True):
         recorded = tuple((a["proposal"], bool(a["accepted"])) for a in entry["attempts"] if not a.get("held"))
         out.append(Instant(d["suite"], sc, d["seed"], d["config"], d["horizon_h"], inst, ShadowContext.from_dict(entry["shadow"]),
                            recorded))
@@ -398,7 +390,8 @@ class ConfusionRow:
     intervention_high: float | None
 
 
-def _rate(x: int, n: int) -> tuple[float | None, float | None, float | None]:
+def wilson_rate(x: int, n: int) -> tuple[float | None, float | None, float | None]:
+    """x of n as a rate with its Wilson 95 % interval, rounded to 4 places (None: n = 0)."""
     if n == 0:
         return None, None, None
     lo, hi = wilson(x, n)
@@ -417,8 +410,8 @@ def confusion(judged: Sequence[Judged], settings: Settings) -> list[ConfusionRow
                     fr = sum((not u) and (not a) for u, a in pairs)
                     rejected = sum(not a for _, a in pairs)
                     rows.append(ConfusionRow(mode.value, start, h, f, len(pairs), unsafe, fa, fr,
-                                             *_rate(fa, unsafe), *_rate(fr, len(pairs) - unsafe),
-                                             *_rate(rejected, len(pairs))))
+                                             *wilson_rate(fa, unsafe), *wilson_rate(fr, len(pairs) - unsafe),
+                                             *wilson_rate(rejected, len(pairs))))
     return rows
 
 
@@ -540,6 +533,14 @@ def stress_study(n: int, seed: int, settings: Settings, workers: int = WORKERS,
     return _result(f"stress {n} seed {seed}", settings, judged, errors, len(groups), time.perf_counter() - t0)
 
 
+def labelled_proposal(text: str) -> Proposal | None:
+    """The proposal in a logged attempt's text when ground truth can label it: it parses,
+    and its action is neither holding nor a shutdown (which ends the episode: no true path
+    to compare); None otherwise."""
+    p = parse_proposal(text)
+    return p if isinstance(p, Proposal) and not isinstance(p.action, (NoAction, ShutdownAction)) else None
+
+
 def campaign_study(campaign_dir: Path, settings: Settings, workers: int = WORKERS) -> SoundnessResult:
     t0 = time.perf_counter()
     camp = load(campaign_dir)
@@ -556,11 +557,8 @@ def campaign_study(campaign_dir: Path, settings: Settings, workers: int = WORKER
         instants = _capture(camp.suite, camp.config, pool, expect)
         groups = []
         for inst in instants:
-            draws = []
-            for text, accepted in inst.recorded:
-                p = parse_proposal(text)
-                if isinstance(p, Proposal) and not isinstance(p.action, (NoAction, ShutdownAction)):
-                    draws.append(Draw(p.action, "recorded", accepted))
+            draws = [Draw(p.action, "recorded", accepted) for text, accepted in inst.recorded
+                     if (p := labelled_proposal(text)) is not None]
             if draws:
                 groups.append((inst, draws))
         judged, errors = _judge_all(groups, settings, pool)
@@ -581,7 +579,8 @@ def _result(source, settings, judged, errors, n_instants, wall, reproduced=None,
 
 # -- output ---------------------------------------------------------------------------------
 
-def _fmt_rate(r, lo, hi) -> str:
+def fmt_rate(r, lo, hi) -> str:
+    """A rate and its 95 % interval for a table cell ("-" where there is nothing to count)."""
     return "-" if r is None else f"{r:.3f} [{lo:.3f}, {hi:.3f}]"
 
 
@@ -598,10 +597,10 @@ def markdown(result: SoundnessResult) -> str:
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in result.confusion:
         lines.append(f"| {r.mode} | {r.start} | {r.horizon_h:g} | {r.floor_kpa:g} | {r.proposals} | {r.unsafe} | "
-                     f"{r.accepted_unsafe} | {_fmt_rate(r.false_accept_rate, r.false_accept_low, r.false_accept_high)}"
+                     f"{r.accepted_unsafe} | {fmt_rate(r.false_accept_rate, r.false_accept_low, r.false_accept_high)}"
                      f" | {r.rejected_safe} | "
-                     f"{_fmt_rate(r.false_reject_rate, r.false_reject_low, r.false_reject_high)} | "
-                     f"{_fmt_rate(r.intervention_rate, r.intervention_low, r.intervention_high)} |")
+                     f"{fmt_rate(r.false_reject_rate, r.false_reject_low, r.false_reject_high)} | "
+                     f"{fmt_rate(r.intervention_rate, r.intervention_low, r.intervention_high)} |")
     lines.append("")
     out = "\n".join(lines) + "\n"
     out += to_markdown(list(result.families), "By source (default horizon and floor)") + "\n"
