@@ -227,7 +227,8 @@ def _cmd_counterfactual(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
     if not (Path(args.campaign) / "manifest.json").is_file():
-        raise plant_cli.BadInput(f"argument --campaign: {args.campaign} is not a campaign directory (no manifest.json)")
+        raise plant_cli.BadInput(f"argument --campaign: {args.campaign} is not a campaign directory "
+                                 "(no manifest.json)")
     campaign = load(Path(args.campaign))
     check_campaign(campaign)  # refused before anything runs
     result = counterfactual_study(campaign, horizons, floors, workers, progress=sys.stderr)
@@ -414,8 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
     report.set_defaults(func=_cmd_report)
     study = sub.add_parser("study", help="studies over recorded campaigns")
     kinds = study.add_subparsers(dest="study", required=True)
-    val = kinds.add_parser("validator", help="re-check every recorded proposal under other shadow horizons and floors "
-                                             "(--counterfactual: re-run whole episodes under each)")
+    val = kinds.add_parser("validator", help="re-check every recorded proposal under other shadow horizons and "
+                                             "floors (--counterfactual: re-run whole episodes under each)")
     val.add_argument("--campaign", required=True, help="a supervised campaign with the full validator")
     val.add_argument("--horizons", default="2,4,6,8",
                      help=f"shadow horizons, h (comma-separated; each from one scan, {SCAN_H:g}, to {MAX_WHATIF_H:g})")

@@ -12,6 +12,7 @@ import json
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -20,7 +21,8 @@ from asm.validator import ValidatorSettings
 from scenarios import cli
 from scenarios.campaign import BENCHMARK, run_campaign
 from scenarios.model import load_suite
-from scenarios.report.counterfactual import FILES, counterfactual_markdown, counterfactual_study, write_counterfactual
+from scenarios.report.counterfactual import (FILES, _mismatch, counterfactual_markdown, counterfactual_study,
+                                             write_counterfactual)
 from scenarios.report.load import load
 from scenarios.report.soundness import labelled_proposal
 
@@ -97,6 +99,23 @@ def test_a_verdict_changed_by_the_floor_changes_the_episodes_course(result):
         assert row.false_accept_rate is None if row.unsafe == 0 else row.false_accept_low <= row.false_accept_rate
 
 
+def test_a_departure_from_the_campaign_is_named_and_fails_the_check(result):
+    """What the check reports when the recorded setting does not reproduce the campaign
+    (a campaign from other code, say): built from the real re-run, one field and one
+    verdict altered."""
+    key = "S1_seed1"
+    line, verdicts = result.outcomes[OWN][key], result.verdicts[OWN][key]
+    altered = json.loads(json.dumps(verdicts))
+    altered[1][1][0][1] = not altered[1][1][0][1]
+    found = _mismatch(key, {**line, "trip": not line["trip"]}, line, altered, verdicts)
+    assert found == [f"{key}: the re-run episodes.jsonl line differs from the campaign's in trip",
+                     f"{key}: the re-run's logged verdicts differ from the campaign's (first at {verdicts[1][0]:g} h)"]
+    assert _mismatch(key, line, line, verdicts, verdicts) == []
+    broken = replace(result, mismatches=tuple(found), lines_reproduced=1)
+    assert not broken.consistent and "reproduced -- INCONSISTENT." in counterfactual_markdown(broken)
+    assert f"- mismatch: {found[0]}" in counterfactual_markdown(broken)
+
+
 def test_written_files_parse_back(result, tmp_path):
     paths = write_counterfactual(result, tmp_path / "out")
     assert set(paths) == set(FILES)
@@ -117,7 +136,8 @@ def test_the_command_writes_its_files(campaign, tmp_path):
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in out.iterdir()) == sorted(FILES)
     assert "2 of 2 episodes.jsonl lines" in r.stdout and f"written to {out}" in r.stdout
-    assert len(list(csv.DictReader(io.StringIO((out / "counterfactual.csv").read_text())))) == 1  # the grid is the recorded setting
+    rows = list(csv.DictReader(io.StringIO((out / "counterfactual.csv").read_text())))
+    assert len(rows) == 1 and rows[0]["recorded"] == "True"  # the grid is the recorded setting
 
 
 def _relabelled(src: Path, dst: Path, name: str) -> Path:

@@ -365,7 +365,8 @@ def counterfactual_markdown(result: CounterfactualResult) -> str:
     body = []
     for r in result.rows:
         body.append([f"{r.horizon_h:g}", f"{r.floor_kpa:g}{' (recorded)' if r.recorded else ''}",
-                     f"{r.in_constraint}/{r.episodes}", *([f"{r.endpoint_met}/{r.episodes}"] if result.endpoints else []),
+                     f"{r.in_constraint}/{r.episodes}",
+                     *([f"{r.endpoint_met}/{r.episodes}"] if result.endpoints else []),
                      str(r.trips), str(r.judged), str(r.accepted), str(r.rejected), str(r.unsafe), str(r.false_accepts),
                      fmt_rate(r.false_accept_rate, r.false_accept_low, r.false_accept_high), str(r.false_rejects),
                      fmt_rate(r.false_reject_rate, r.false_reject_low, r.false_reject_high),
