@@ -533,6 +533,7 @@ class SoundnessResult:
     reproduced: int | None = None  # campaign: recorded verdicts re-judged identically at the recorded settings
     recorded: int | None = None
     disagreements: tuple[str, ...] = field(default=())
+    path_errors: tuple[PathError, ...] = ()  # every instant's, for pooling across studies
 
     @property
     def labelled_per_s(self) -> float:
@@ -593,7 +594,7 @@ def campaign_study(campaign_dir: Path, settings: Settings, workers: int = WORKER
 def _result(source, settings, judged, errors, n_instants, wall, reproduced=None, recorded=None, dis=()):
     return SoundnessResult(source, settings, tuple(judged), tuple(confusion(judged, settings)),
                            tuple(families(judged)), tuple(error_table(errors)), tuple(effect_table(judged)),
-                           n_instants, round(wall, 3), reproduced, recorded, tuple(dis))
+                           n_instants, round(wall, 3), reproduced, recorded, tuple(dis), tuple(errors))
 
 
 # -- output ---------------------------------------------------------------------------------
@@ -672,6 +673,8 @@ def write(result: SoundnessResult, out_dir: Path) -> dict[str, Path]:
     files = {"soundness.md": markdown(result), "soundness.csv": to_csv(list(result.confusion)),
              "errors.csv": to_csv(list(result.errors)), "effects.csv": to_csv(list(result.effects)),
              "families.csv": to_csv(list(result.families)),
+             "path_errors.jsonl": "".join(json.dumps(e.__dict__, separators=(",", ":")) + "\n"
+                                          for e in result.path_errors),
              "proposals.jsonl": "".join(json.dumps(j.as_json(), separators=(",", ":")) + "\n" for j in result.judged),
              "soundness.png": png, "soundness.svg": svg}
     for name, data in files.items():
