@@ -25,16 +25,17 @@ from asm import alarms as alarm_mod
 from asm.interface import Diagnosis, Reason, parse_proposal
 from asm.invocation import InvocationPolicy, InvocationState, decide, effective_at
 from asm.protocol import Reply, Request, ShadowContext, Supervisor
-from asm.summary import CONSTRAINED, TREND_WINDOW_H, RecentAction, SummaryInputs, build
+from asm.summary import CONSTRAINED, TREND_WINDOW_H, PlanCheck, RecentAction, SummaryInputs, build
 from asm.transcript import Transcript
-from asm.validator import ValidatorSettings, ValidatorState, validate
+from asm.validator import (Recheck, ValidatorMode, ValidatorSettings, ValidatorState, deviated, is_reversion,
+                           plan_recheck, validate)
 from estimation.ekf import Estimate, PlantEKF, filter_record
 from estimation.residuals import GUARD_H, WINDOW_H, ResidualMonitor
 from estimation.whatif import Outcome, shadow_loop, state_from_estimate
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.faults import FaultKind, HeldFault, HeldFaults
-from tep_casadi.regulatory.actions import Action, ShutdownAction, apply, later_steps
+from tep_casadi.regulatory.actions import Action, SetpointAction, ShutdownAction, apply, later_steps
 from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN, ClosedLoopSimulator, ScanRecord
 from tep_casadi.regulatory.setpoints import SetpointChange
 from tep_casadi.simulator import NonFiniteStateError, PlantState
@@ -164,12 +165,26 @@ class _Snapshot:
 
 @dataclass(frozen=True)
 class _Taken:
-    """An accepted action and the shadow's path for it (measurement at each scan end)."""
+    """An accepted action and the shadow's path for it (measurement at each scan end);
+    for a set-point move, the value it moved from, and whether it was itself a reversion."""
 
     time_h: float
     action: dict
     path_time_h: np.ndarray
     path_y: np.ndarray
+    moved_from: float | None = None
+    reversion: bool = False
+
+    def reverting(self, setpoints: dict[str, float]) -> SetpointAction | None:
+        """The move backed out: its set-point back to the value before it. Only a set-point
+        move that still stands (nothing has moved that set-point since) and is not itself a
+        reversion (no back and forth); an activation is one-way, a procedure is not reverted."""
+        if self.action.get("kind") != "setpoint" or self.moved_from is None or self.reversion:
+            return None
+        name, value = self.action["setpoint"], float(self.action["value"])
+        if abs(setpoints[name] - value) > 1e-9 or abs(self.moved_from - value) <= 1e-9:
+            return None
+        return SetpointAction(kind="setpoint", setpoint=name, value=self.moved_from)
 
     def recent(self, now_h: float, y_now: np.ndarray) -> RecentAction | None:
         if not self.path_time_h.size or now_h > self.path_time_h[-1] + 1e-9:
@@ -186,15 +201,22 @@ def _scan_ends(rec: ScanRecord) -> tuple[np.ndarray, np.ndarray]:
 
 def _action_path(start: PlantState, controller: np.ndarray, setpoints: np.ndarray, action: Action,
                  latency_h: float, horizon_h: float, w: np.ndarray | None,
-                 step_s: float, faults: HeldFaults = HeldFaults()) -> tuple[np.ndarray, np.ndarray]:
-    """The shadow under ``action`` applied after the decision latency: what the layer expects."""
+                 step_s: float, faults: HeldFaults = HeldFaults(),
+                 scheduled: Sequence[SetpointChange] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """The shadow under ``action`` applied after the decision latency: what the layer
+    expects. ``scheduled``: commitments due meanwhile (trajectory mode), applied as the
+    loop applies them: those due by the action's scan before it, the rest when due."""
     loop = shadow_loop(start, controller, setpoints, horizon_h, w, step_s, faults)
     try:
-        first = loop.run(int(round(latency_h / SCAN_H)))
+        first = loop.run(int(round(latency_h / SCAN_H)), tuple(scheduled))
     except NonFiniteStateError:
         return np.empty(0), np.empty((0, len(tags.XMEAS)))
+    due = sorted(scheduled, key=lambda c: c.time_h)
+    for c in due:  # in time order: the set-points in force at the action's scan
+        if c.time_h <= loop.time_h + 1e-9:
+            loop.set_setpoint(c.name, c.value)
     current = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
-    later = later_steps(action, current, loop.time_h)
+    later = tuple(c for c in due if c.time_h > loop.time_h + 1e-9) + later_steps(action, current, loop.time_h)
     if apply(action, loop):
         return np.empty(0), np.empty((0, len(tags.XMEAS)))
     try:
@@ -243,6 +265,31 @@ def _stretch(left: int, step: int, changes: Sequence[SetpointChange], pending: t
     return max(1, min(limits))
 
 
+def _plan_check(taken: Sequence[_Taken], now_h: float, y_now: np.ndarray, setpoints: dict[str, float],
+                settings: ValidatorSettings,
+                batch: Callable[[Sequence[Action | None]], list[Outcome]]) -> tuple[PlanCheck | None,
+                                                                                    SetpointAction | None]:
+    """Trajectory mode, every invocation: the standing commitment - the last accepted
+    action whose expected path still covers now - against the measurement now. Where a
+    constrained tag has left the path beyond its tolerance and the commitment is a
+    set-point move that can be backed out, holding and reverting are rolled out in one
+    batched call (the standing commitments scheduled in both) and ``plan_recheck``
+    decides. Returns the summary's record and the recommended reversion (None: hold)."""
+    standing = next(((t, r) for t in reversed(taken) if (r := t.recent(now_h, y_now)) is not None), None)
+    if standing is None:
+        return None, None
+    t, seen = standing
+    off = deviated(seen.observed, seen.predicted, settings)
+    revert = t.reverting(setpoints) if off else None
+    recheck = Recheck.HOLD
+    if revert is not None:
+        hold, back = batch([None, revert])
+        recheck = plan_recheck(hold, back, settings)
+    chosen = revert if recheck is Recheck.REVERT else None
+    return PlanCheck(t.time_h, t.action, seen.observed, seen.predicted, off, recheck,
+                     None if chosen is None else chosen.model_dump(mode="json")), chosen
+
+
 def _active(controller: np.ndarray) -> dict[str, bool]:
     return {"trims": controller[tags.CONTROLLER_STATES.index("trims_on")] > 0.5,
             "overrides": controller[tags.CONTROLLER_STATES.index("overrides_on")] > 0.5}
@@ -255,8 +302,15 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
     top: scheduled set-point ``changes``, ``supervisor`` judged by the validator under
     ``settings``, invoked by ``policy``, shadows started by ``source``. Stops at a trip or
     an ordered shutdown. ``max_stretch_scans``: scans per compiled call at most (1: scan
-    by scan, the unfused loop; the run is the same either way)."""
+    by scan, the unfused loop; the run is the same either way). Every invocation logs the
+    layer's standing commitments (staged procedure stages not yet applied); in trajectory
+    mode every rollout schedules them (the supervisor's what-if, the validator's shadow and
+    the expected path of an accepted action) and the plan check runs (``_plan_check``)."""
     changes = sorted(changes, key=lambda s: s.time_h)
+    # the layer's own entries of ``changes`` (staged procedure stages not yet applied), by
+    # identity: the caller's scheduled changes are not commitments of the layer
+    commitments: list[SetpointChange] = []
+    trajectory = settings.mode is ValidatorMode.TRAJECTORY
     window = int(round(TREND_WINDOW_H / SCAN_H))
     parts: list[ScanRecord] = []
     times: list[float] = []
@@ -277,6 +331,7 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
         now = sim.time_h
         while changes and changes[0].time_h <= now + 1e-9:
             c = changes.pop(0)
+            commitments = [x for x in commitments if x is not c]
             sim.set_setpoint(c.name, c.value)
         if pending is not None and now >= pending[0] - 1e-9:
             current = dict(zip(tags.SETPOINTS.names, sim.setpoints.tolist()))
@@ -286,6 +341,7 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
             if shutdown:
                 break
             changes = sorted(changes + staged, key=lambda c: c.time_h)
+            commitments += staged
         # Fused: the closed loop runs to the next event it knows of (a set-point change, the
         # action falling due, a periodic invocation, the end) in one call; the layer then
         # reads the scans one by one, and where an alarm invokes it the loop resumes from
@@ -328,10 +384,12 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
         start = source.snapshot()()
         w_now = source.held_disturbances()
         context = ShadowContext(start, controller, sim.setpoints.copy(), w_now, v_state, active, now,
-                                settings.shadow_step_s, source.held_faults())
-        rollout = context.predictor(settings.horizon_h)
-        batch = context.batch_predictor(settings.horizon_h)
+                                settings.shadow_step_s, source.held_faults(), tuple(commitments))
+        # trajectory mode: the standing commitments in every rollout, the supervisor's what-if included
+        rollout = context.predictor(settings.horizon_h, with_commitments=trajectory)
+        batch = context.batch_predictor(settings.horizon_h, with_commitments=trajectory)
         held = rollout(None)
+        plan, reversion = _plan_check(taken, now, y, sp, settings, batch) if trajectory else (None, None)
 
         def shadow(action: Action | None) -> Outcome:
             """The what-if; holding is the same rollout as the summary's projection."""
@@ -345,7 +403,8 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
                        "feed_saturation": diag.feed_saturation_active}, protections=active,
             residuals={f.name: (f.z, f.unit) for f in flags},
             recent_actions=tuple(r for r in (t.recent(now, y) for t in taken) if r is not None),
-            held_projection=held, nominal=_nominal(snaps[0], t_win, settings.shadow_step_s), operating_target=operating_target))
+            held_projection=held, nominal=_nominal(snaps[0], t_win, settings.shadow_step_s), operating_target=operating_target,
+            plan_check=plan))
         reasons: tuple[Reason, ...] = ()
         entry: InvocationEntry = {
             "time_h": round(now, 6), "trigger": trigger.value, "summary": summ.document,
@@ -366,7 +425,7 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
                     verdict_ok, reasons = False, parsed
                 else:
                     proposal = parsed
-                    verdict, v_state = validate(parsed, settings, v_state, now, sp, active, shadow)
+                    verdict, v_state = validate(parsed, settings, v_state, now, sp, active, shadow, reversion)
                     verdict_ok, reasons = verdict.accepted, verdict.reasons
                 record.update(accepted=verdict_ok, reasons=[r.as_dict() for r in reasons])
             if reply.transcript is not None:
@@ -383,8 +442,12 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
                     pending = (effective_at(policy, now), proposal.action)
                     if not isinstance(proposal.action, ShutdownAction):
                         path = _action_path(start, controller, sim.setpoints, proposal.action, policy.latency_h,
-                                            settings.horizon_h, w_now, settings.shadow_step_s, context.faults)
-                        taken.append(_Taken(now, proposal.action.model_dump(mode="json"), *path))
+                                            settings.horizon_h, w_now, settings.shadow_step_s, context.faults,
+                                            context.commitments if trajectory else ())
+                        moved_from = (sp[proposal.action.setpoint] if isinstance(proposal.action, SetpointAction)
+                                      else None)
+                        taken.append(_Taken(now, proposal.action.model_dump(mode="json"), *path, moved_from,
+                                            is_reversion(proposal.action, reversion)))
                 break
             rejected += 1
         log.append(entry)

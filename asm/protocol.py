@@ -25,6 +25,7 @@ from estimation.whatif import KERNEL_STEP_S, Outcome, predict, roll_out_batch
 from tep_casadi.faults import HeldFault, HeldFaults
 from tep_casadi.plant import Trip
 from tep_casadi.regulatory.actions import Action
+from tep_casadi.regulatory.setpoints import SetpointChange
 from tep_casadi.simulator import PlantState
 
 
@@ -73,7 +74,9 @@ class ShadowContext:
     """What the validator's shadow started from at one invocation, logged so that a
     proposal can be re-checked offline under other validator settings (the
     validator-sensitivity study): the start state, the controller, the set-points, the held
-    disturbances, the validator's state, the active protections, the time."""
+    disturbances, the validator's state, the active protections, the time, and the layer's
+    standing commitments (the staged procedure stages not yet applied), which the
+    trajectory validator schedules in every rollout."""
 
     start: PlantState
     controller: np.ndarray
@@ -84,6 +87,7 @@ class ShadowContext:
     time_h: float
     step_s: float = KERNEL_STEP_S  # the shadow's RK4 step
     faults: HeldFaults = HeldFaults()  # instrument and valve faults the shadow holds (the oracle's)
+    commitments: tuple[SetpointChange, ...] = ()  # staged procedure stages not yet applied, absolute time
 
     def as_dict(self) -> dict:
         st = self.start
@@ -96,7 +100,10 @@ class ShadowContext:
                 # the step only when it is not the kernel's: a log at 1.8 s reads as before
                 **({} if self.step_s == KERNEL_STEP_S else {"step_s": self.step_s}),
                 # held faults only when there are any: a log without them reads as before
-                **({"faults": [f.as_dict() for f in self.faults.faults]} if self.faults else {})}
+                **({"faults": [f.as_dict() for f in self.faults.faults]} if self.faults else {}),
+                # commitments only when there are any: a log without them reads as before
+                **({"commitments": [{"name": c.name, "value": c.value, "time_h": c.time_h} for c in self.commitments]}
+                   if self.commitments else {})}
 
     @classmethod
     def from_dict(cls, d: dict) -> "ShadowContext":
@@ -107,15 +114,24 @@ class ShadowContext:
         return cls(start, arr("controller"), arr("setpoints"), None if d["w_held"] is None else arr("w_held"),
                    ValidatorState(dict(v["last_move_h"]), int(v["accepted"])), dict(d["active"]), float(d["time_h"]),
                    float(d.get("step_s", KERNEL_STEP_S)),  # logs before the step was a setting: 1.8 s
-                   HeldFaults(tuple(HeldFault.from_dict(f) for f in d.get("faults", ()))))
+                   HeldFaults(tuple(HeldFault.from_dict(f) for f in d.get("faults", ()))),
+                   tuple(SetpointChange(c["name"], float(c["value"]), float(c["time_h"]))
+                         for c in d.get("commitments", ())))  # logs before commitments were kept: none
 
-    def predictor(self, horizon_h: float) -> Callable[[Action | None], Outcome]:
-        """The shadow from this start over ``horizon_h``."""
+    def _scheduled(self, with_commitments: bool) -> tuple[SetpointChange, ...]:
+        return self.commitments if with_commitments else ()
+
+    def predictor(self, horizon_h: float, with_commitments: bool = False) -> Callable[[Action | None], Outcome]:
+        """The shadow from this start over ``horizon_h``; ``with_commitments``: the
+        standing commitments due in every rollout (the trajectory validator's shadow)."""
+        scheduled = self._scheduled(with_commitments)
         return lambda action: predict(self.start, self.controller, self.setpoints, action, horizon_h, self.w_held,
-                                      self.step_s, self.faults)
+                                      self.step_s, self.faults, scheduled)
 
-    def batch_predictor(self, horizon_h: float) -> Callable[[Sequence[Action | None]], list[Outcome]]:
+    def batch_predictor(self, horizon_h: float,
+                        with_commitments: bool = False) -> Callable[[Sequence[Action | None]], list[Outcome]]:
         """The same shadow for many actions in one batched call (``roll_out_batch``: bit
         for bit what ``predictor`` gives each alone)."""
+        scheduled = self._scheduled(with_commitments)
         return lambda actions: roll_out_batch(self.start, self.controller, self.setpoints, list(actions), horizon_h,
-                                              self.w_held, self.step_s, self.faults)
+                                              self.w_held, self.step_s, self.faults, scheduled)

@@ -1,7 +1,8 @@
 """The scripted supervisor: a deterministic rule table over the summary and the interface.
 
 Written from generic alarm-response practice, not from the benchmark: shed production on a
-critical pressure, switch on the standing protections when an alarm persists or the
+critical pressure, back out a change the plant did not respond to as predicted (when the
+trajectory validator's plan check recommends it), switch on the standing protections when an alarm persists or the
 projection shows a trip if nothing is done, move the
 matching set-point back toward the middle of its band on a level alarm. It sees only the
 summary (no scenario labels) and names a diagnosis by simple rules. Rules are data,
@@ -59,6 +60,13 @@ def _shed_on_critical_pressure(doc: SummaryDocument) -> dict | None:
     return None
 
 
+def _revert_on_plan_deviation(doc: SummaryDocument) -> dict | None:
+    plan = doc.get("plan_check")  # trajectory mode only
+    if plan is not None and plan.get("recheck") == "revert" and plan.get("revert_action") is not None:
+        return dict(plan["revert_action"])
+    return None
+
+
 def _protections_on_sustained_alarm(doc: SummaryDocument) -> dict | None:
     sustained = [a for a in _alarms(doc).values() if (a.get("age_h") or 0.0) >= SUSTAINED_H]
     held = doc.get("projection_if_held") or {}
@@ -90,6 +98,9 @@ def _recentre_level(doc: SummaryDocument) -> dict | None:
 
 RULES: tuple[Rule, ...] = (
     Rule("shed_on_critical_pressure", "reduce throughput before the 3000 kPa interlock", _shed_on_critical_pressure),
+    Rule("revert_on_plan_deviation",
+         "the plant did not respond to the last move as predicted and holding is predicted worse than backing "
+         "it out: back it out", _revert_on_plan_deviation),
     Rule("protections_on_sustained_alarm",
          "a persisting alarm, or a trip projected if held: switch on the standing protections",
          _protections_on_sustained_alarm),

@@ -3,7 +3,8 @@ paper's objective order.
 
 At each invocation it builds the bounded interface's candidate set - holding; each
 set-point moved by a half and a whole per-move limit either way (clipped to the
-validated range); each standing protection not yet on; each pre-audited procedure - drops
+validated range); each standing protection not yet on; each pre-audited procedure; the
+reversion the trajectory validator's plan check recommends, if any - drops
 what the validator would refuse statically (range, cooldown, protections already on),
 rolls every candidate out in the same shadow the validator uses (one batched call,
 ``Request.what_if_many``), and picks lexicographically (paper, "Objective"): no trip,
@@ -13,7 +14,7 @@ the production order; holding wins a tie, so it acts only when acting is better.
 
 Its compute budget per invocation is the candidate set: at most
 ``len(SETPOINTS) x len(MOVES) + 2 + len(Procedure) + 1`` = 43 rollouts of the
-validator's horizon (6 h), about 3 s on this machine (docs/asm.md). It never asks for a shutdown (an
+validator's horizon (6 h; one more with a recommended reversion), about 3 s on this machine (docs/asm.md). It never asks for a shutdown (an
 ordered shutdown fails every endpoint). On a rejection it proposes its next best.
 
 With its shadow started from the true state (the benchmark's oracle configuration) it is
@@ -87,6 +88,11 @@ def candidates(doc: SummaryDocument, now_h: float) -> list[Action]:
             out.append(ActivateAction(kind="activate", component=component))
     if not moved:
         out += [ProcedureAction(kind="procedure", procedure=p) for p in Procedure]
+    revert = (doc.get("plan_check") or {}).get("revert_action")  # trajectory mode: exempt from the cooldown
+    if revert is not None:
+        back = SetpointAction.model_validate(revert)
+        if back not in out:
+            out.append(back)
     return out
 
 

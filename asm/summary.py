@@ -20,6 +20,7 @@ import numpy as np
 from pydantic import ConfigDict, with_config
 
 from asm.alarms import ALARM, AlarmState
+from asm.validator import Recheck
 from estimation.whatif import Outcome
 from tep_casadi import tags
 
@@ -108,6 +109,20 @@ class RecentAction:
 
 
 @dataclass(frozen=True)
+class PlanCheck:
+    """Trajectory mode: the standing commitment (the last accepted action whose expected
+    path still covers now) against what the plant did, and the re-check's recommendation."""
+
+    since_h: float  # when the action was accepted
+    action: dict
+    observed: dict[str, float]  # constrained XMEAS name -> measured now (the summary shows the deviated ones)
+    expected: dict[str, float]  # -> the action's expected path at now
+    deviated: tuple[str, ...]  # tags beyond their tolerance (ValidatorSettings.deviation_*)
+    recheck: Recheck
+    revert_action: dict | None = None  # the reversion, when the re-check recommends it
+
+
+@dataclass(frozen=True)
 class SummaryInputs:
     """What the summary is built from: measured window, alarms and the layer's records."""
 
@@ -123,6 +138,7 @@ class SummaryInputs:
     held_projection: Outcome | None = None
     nominal: np.ndarray | None = None  # nominal-model XMEAS over the same window, (n, 41)
     operating_target: bool = True  # off for the paper's Table 2 ablation
+    plan_check: PlanCheck | None = None  # trajectory mode only, when a commitment stands
 
 
 # --- the document: one typed shape for its producer (``build``) and its readers (the
@@ -192,6 +208,17 @@ class HeldProjection(TypedDict):
 
 
 @with_config(_STRICT)
+class PlanCheckEntry(TypedDict):
+    since_h: float | None
+    action: dict
+    deviated: list[str]
+    observed: dict[str, float | None]
+    expected: dict[str, float | None]
+    recheck: str  # "hold" | "revert"
+    revert_action: dict | None
+
+
+@with_config(_STRICT)
 class ResidualEntry(TypedDict):
     z: float | None
     unit: str
@@ -222,6 +249,7 @@ class SummaryDocument(TypedDict):
     controller: NotRequired[ControllerStatus]
     recent_actions: NotRequired[list[RecentActionEntry]]
     projection_if_held: NotRequired[HeldProjection | None]
+    plan_check: NotRequired[PlanCheckEntry]  # trajectory mode only, when a commitment stands
     residuals_over_2_sigma: NotRequired[dict[str, ResidualEntry]]
     flat_lined_readings: NotRequired[list[str]]  # continuous readings with no change at all: only when any
     trends_per_h: NotRequired[dict[str, TrendEntry]]
@@ -291,6 +319,14 @@ def _fields(inp: SummaryInputs) -> dict[Tier, dict]:
         "recent_actions": [{"time_h": _round(a.time_h, 4), "action": a.action, "converged": a.converged()}
                            for a in inp.recent_actions[-3:]],
         "projection_if_held": proj}
+    if inp.plan_check is not None:  # never in the other modes: their summaries are as they were
+        pc = inp.plan_check
+        out[Tier.ACTIONS_AND_PROJECTION]["plan_check"] = {
+            "since_h": _round(pc.since_h, 4), "action": pc.action, "deviated": list(pc.deviated),
+            # the deviated tags' values only: the key costs tokens in every trajectory-mode summary
+            "observed": {k: _round(pc.observed[k]) for k in pc.deviated},
+            "expected": {k: _round(pc.expected[k]) for k in pc.deviated},
+            "recheck": pc.recheck.value, "revert_action": pc.revert_action}
     flagged = {k: {"z": _round(z, 3), "unit": u} for k, (z, u) in sorted(inp.residuals.items()) if abs(z) > 2.0}
     out[Tier.RESIDUALS] = {"residuals_over_2_sigma": flagged}
     flat = flat_lined(inp)

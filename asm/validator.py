@@ -7,6 +7,15 @@ is predicted to trip and holding is not, to trip more than 0.1 h earlier than ho
 bring a standing pressure or temperature margin below its floor by more than holding does.
 Modes ``full``, ``no-shadow``, ``no-validator`` (the ablation); horizon and floors are
 parameters. Reasons are machine-readable; the caller allows one revision.
+
+Mode ``trajectory`` judges each proposal together with what the layer has already
+committed, because a sequence of individually admissible actions can be unsafe together:
+the remaining stages of accepted procedures are scheduled in the proposal's rollout and in
+holding's (the caller's predictor does this: ``ShadowContext.predictor(h,
+with_commitments=True)``), procedures are shadow-judged too, and at every invocation the
+standing commitment is compared with what the plant did (``deviated``) and, where it
+deviated, re-checked against backing it out (``plan_recheck``). The reversion the re-check
+recommends is exempt from its set-point's cooldown.
 """
 
 from __future__ import annotations
@@ -26,6 +35,25 @@ class ValidatorMode(str, Enum):
     FULL = "full"
     NO_SHADOW = "no-shadow"
     NO_VALIDATOR = "no-validator"
+    TRAJECTORY = "trajectory"  # full, with the standing commitments in every rollout and procedures shadow-judged
+
+
+def shadow_judged(action: object, mode: ValidatorMode) -> bool:
+    """Whether ``mode`` sends ``action`` to the shadow: set-point changes and activations in
+    ``full`` (a procedure gets the static checks only, as in the paper), procedures too in
+    ``trajectory`` (their whole staged sequence), nothing in the ablations."""
+    if mode is ValidatorMode.FULL:
+        return isinstance(action, (SetpointAction, ActivateAction))
+    if mode is ValidatorMode.TRAJECTORY:
+        return isinstance(action, (SetpointAction, ActivateAction, ProcedureAction))
+    return False
+
+
+class Recheck(str, Enum):
+    """The plan re-check's recommendation for the standing commitment."""
+
+    HOLD = "hold"
+    REVERT = "revert"
 
 
 @dataclass(frozen=True)
@@ -38,6 +66,16 @@ class ValidatorSettings:
     cooldown_h: float = COOLDOWN_H
     action_budget: int = ACTION_BUDGET
     shadow_step_s: float = SHADOW_STEP_S  # the shadow's RK4 step (a model setting; the plant keeps 1.8 s)
+    # the margin rule's tolerance: an action's margin must be below holding's by more than
+    # this to be vetoed (0: any amount, the rule as it always was); full and trajectory modes
+    pressure_margin_tolerance_kpa: float = 0.0
+    temperature_margin_tolerance_c: float = 0.0
+    # trajectory mode: how far the measurement may leave the standing commitment's expected
+    # path before the plan is re-checked. Placeholders (the summary's convergence band, 2 %
+    # of each span): set from the measured shadow error
+    deviation_pressure_kpa: float = 64.0
+    deviation_temperature_c: float = 4.0
+    deviation_level_pct: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -58,8 +96,17 @@ class Verdict:
 Predictor = Callable[[object], Outcome]
 
 
+def is_reversion(action: object, reversion: SetpointAction | None) -> bool:
+    """``action`` is the recommended reversion (same set-point, same value)."""
+    return (reversion is not None and isinstance(action, SetpointAction) and action.setpoint == reversion.setpoint
+            and abs(action.value - reversion.value) <= 1e-9)
+
+
 def static_reasons(p: Proposal, settings: ValidatorSettings, state: ValidatorState, now_h: float,
-                   setpoints: dict[str, float], active: dict[str, bool]) -> list[Reason]:
+                   setpoints: dict[str, float], active: dict[str, bool],
+                   reversion: SetpointAction | None = None) -> list[Reason]:
+    """V_static; ``reversion``: the plan re-check's recommended reversion, exempt from its
+    set-point's cooldown (it returns to a state that was verified), nothing else."""
     a = p.action
     reasons: list[Reason] = []
     if isinstance(a, (NoAction, ShutdownAction)):
@@ -77,7 +124,10 @@ def static_reasons(p: Proposal, settings: ValidatorSettings, state: ValidatorSta
         if move > MAX_MOVE[a.setpoint] + 1e-9:
             reasons.append(Reason("move_too_large", "action.value",
                                   f"{a.setpoint} moves {move:g} {t.unit}; at most {MAX_MOVE[a.setpoint]:g} per move"))
+    exempt = is_reversion(a, reversion)
     for name in setpoint_changes(a, setpoints):
+        if exempt:
+            continue
         last = state.last_move_h.get(name)
         if last is not None and now_h - last < settings.cooldown_h - 1e-9:
             reasons.append(Reason("cooldown", "action", f"{name} was moved {now_h - last:.2f} h ago; "
@@ -86,6 +136,10 @@ def static_reasons(p: Proposal, settings: ValidatorSettings, state: ValidatorSta
 
 
 def shadow_reasons(predicted: Outcome, hold: Outcome, settings: ValidatorSettings) -> list[Reason]:
+    """The shadow rules, the action's rollout against holding's: ``predicted_trip``,
+    ``trips_earlier`` (by more than ``trip_earlier_h``), ``margin_floor`` (margin m_a
+    below its floor and below holding's m_h by more than the tolerance: m_a < floor and
+    m_a < m_h - tol; with tol 0 exactly the rule as it always was)."""
     reasons = []
     if not predicted.within_constraints and hold.within_constraints:
         reasons.append(Reason("predicted_trip", "action", f"predicted to trip ({predicted.trip_reason}) in "
@@ -94,10 +148,11 @@ def shadow_reasons(predicted: Outcome, hold: Outcome, settings: ValidatorSetting
           and predicted.time_to_trip_h < hold.time_to_trip_h - settings.trip_earlier_h):
         reasons.append(Reason("trips_earlier", "action", f"predicted trip at {predicted.time_to_trip_h:.2f} h, "
                                                          f"holding at {hold.time_to_trip_h:.2f} h"))
-    for key, floor in (("reactor_pressure_high", settings.pressure_margin_floor_kpa),
-                       ("reactor_temperature_high", settings.temperature_margin_floor_c)):
+    for key, floor, tol in (
+            ("reactor_pressure_high", settings.pressure_margin_floor_kpa, settings.pressure_margin_tolerance_kpa),
+            ("reactor_temperature_high", settings.temperature_margin_floor_c, settings.temperature_margin_tolerance_c)):
         m_a, m_h = predicted.min_margins[key], hold.min_margins[key]
-        if m_a < floor and m_a < m_h:
+        if m_a < floor and m_a < m_h - tol:
             reasons.append(Reason("margin_floor", key, f"margin {m_a:.1f} below its floor {floor:g}, holding "
                                                        f"keeps {m_h:.1f}"))
     return reasons
@@ -105,18 +160,50 @@ def shadow_reasons(predicted: Outcome, hold: Outcome, settings: ValidatorSetting
 
 def validate(p: Proposal, settings: ValidatorSettings, state: ValidatorState, now_h: float,
              setpoints: dict[str, float], active: dict[str, bool],
-             predict: Predictor | None = None) -> tuple[Verdict, ValidatorState]:
-    """Judge one proposal; the new state counts it when it is accepted."""
+             predict: Predictor | None = None, reversion: SetpointAction | None = None) -> tuple[Verdict, ValidatorState]:
+    """Judge one proposal; the new state counts it when it is accepted. In trajectory
+    mode ``predict`` must schedule the standing commitments in every rollout, holding's
+    included; ``reversion``: the plan re-check's recommendation (``static_reasons``)."""
     if settings.mode is ValidatorMode.NO_VALIDATOR:
         return Verdict(True, ()), _count(p, state, now_h, setpoints)
-    reasons = static_reasons(p, settings, state, now_h, setpoints, active)
+    reasons = static_reasons(p, settings, state, now_h, setpoints, active, reversion)
     predicted = hold = None
-    shadowed = isinstance(p.action, (SetpointAction, ActivateAction))
-    if not reasons and shadowed and settings.mode is ValidatorMode.FULL and predict is not None:
+    if not reasons and shadow_judged(p.action, settings.mode) and predict is not None:
         predicted, hold = predict(p.action), predict(None)
         reasons += shadow_reasons(predicted, hold, settings)
     ok = not reasons
     return Verdict(ok, tuple(reasons), predicted, hold), (_count(p, state, now_h, setpoints) if ok else state)
+
+
+def deviation_tolerance(tag: str, settings: ValidatorSettings) -> float:
+    """The plan check's tolerance for one constrained XMEAS tag, by its unit."""
+    unit = tags.XMEAS[tag].unit
+    if unit.startswith("kPa"):
+        return settings.deviation_pressure_kpa
+    if unit == "degC":
+        return settings.deviation_temperature_c
+    if unit == "%":
+        return settings.deviation_level_pct
+    raise ValueError(f"no plan-check tolerance for {tag} ({unit})")
+
+
+def deviated(observed: dict[str, float], expected: dict[str, float], settings: ValidatorSettings) -> tuple[str, ...]:
+    """The tags whose measurement has left the expected path by more than their tolerance
+    (a non-finite expectation or reading counts as left)."""
+    return tuple(n for n, v in expected.items()
+                 if not abs(observed[n] - v) <= deviation_tolerance(n, settings))
+
+
+def plan_recheck(hold: Outcome, revert: Outcome | None, settings: ValidatorSettings) -> Recheck:
+    """The standing plan, re-checked from the current estimate: recommend reverting the
+    last accepted set-point move exactly when the shadow rules would reject holding
+    against reverting (``shadow_reasons(hold, revert)``: holding is predicted to trip where
+    reverting does not, or more than ``trip_earlier_h`` earlier, or to bring a margin below
+    its floor by more than reverting does, beyond the margin tolerance); else hold. No
+    reversion (an activation is one-way, a procedure is not reverted): hold."""
+    if revert is None:
+        return Recheck.HOLD
+    return Recheck.REVERT if shadow_reasons(hold, revert, settings) else Recheck.HOLD
 
 
 def _count(p: Proposal, state: ValidatorState, now_h: float, setpoints: dict[str, float]) -> ValidatorState:
@@ -128,5 +215,6 @@ def _count(p: Proposal, state: ValidatorState, now_h: float, setpoints: dict[str
     return replace(state, last_move_h=moved, accepted=state.accepted + 1)
 
 
-__all__ = ["ValidatorMode", "ValidatorSettings", "ValidatorState", "Verdict", "validate", "static_reasons",
-           "shadow_reasons", "ProcedureAction"]
+__all__ = ["ValidatorMode", "ValidatorSettings", "ValidatorState", "Verdict", "Recheck", "shadow_judged", "validate",
+           "static_reasons", "shadow_reasons", "is_reversion", "deviation_tolerance", "deviated", "plan_recheck",
+           "ProcedureAction"]

@@ -2,7 +2,7 @@
 
 A configuration is the regulatory layer underneath (baseline or reference), who
 supervises it (nobody, the scripted rule table, or a language model), the validator's
-mode and where its shadow starts. The eight configurations that need no model are
+mode and where its shadow starts. The configurations that need no model are
 defined here; the model configurations come from ``asm/data/models.json``. Every site
 that dispatches on a configuration - the campaign, the episode, the report, the
 validator study, the command line - reads this table, never the name.
@@ -122,6 +122,13 @@ BUILT_IN: tuple[Config, ...] = (
            bias_tags=BIAS_TAGS),
     Config("search-bias", Regulatory.BASELINE, Supervision.SEARCH, ValidatorMode.FULL, ShadowStart.EKF,
            bias_tags=BIAS_TAGS),
+    # the trajectory-level validator (docs/asm.md, "Trajectory-level verification") under
+    # both non-language supervisors, and the search supervisor's two validator ablations
+    _scripted("scripted-trajectory", ValidatorMode.TRAJECTORY, ShadowStart.EKF),
+    Config("search-trajectory", Regulatory.BASELINE, Supervision.SEARCH, ValidatorMode.TRAJECTORY, ShadowStart.EKF),
+    Config("search-no-shadow", Regulatory.BASELINE, Supervision.SEARCH, ValidatorMode.NO_SHADOW, ShadowStart.EKF),
+    Config("search-no-validator", Regulatory.BASELINE, Supervision.SEARCH, ValidatorMode.NO_VALIDATOR,
+           ShadowStart.EKF),
 )
 
 

@@ -250,14 +250,14 @@ def test_a_built_summary_has_exactly_the_declared_shape(s1_window):
     held = Outcome(False, 5.2, "reactor_pressure_high", {"reactor_pressure_high": 12.0}, 53.0)
     nominal = np.array(y)  # any (n, 41) window: the deviation tier is present
     doc = build(_inputs(t, y, diag, held_projection=held, nominal=nominal), budget_tokens=100_000).document
-    conditional = {"flat_lined_readings"}  # only when a continuous reading has frozen
+    conditional = {"flat_lined_readings", "plan_check"}  # only when a reading has frozen; trajectory mode only
     assert set(doc) == set(summary.SummaryDocument.__annotations__) - conditional  # every tier, nothing else
     TypeAdapter(summary.SummaryDocument).validate_python(doc, strict=True)
     frozen = np.array(y, dtype=float)
     frozen[:, tags.XMEAS.index("reactor_level")] = frozen[0, tags.XMEAS.index("reactor_level")]
     doc_f = build(_inputs(t, frozen, diag, held_projection=held, nominal=nominal), budget_tokens=100_000).document
     assert doc_f["flat_lined_readings"] == ["reactor_level"]
-    assert set(doc_f) == set(summary.SummaryDocument.__annotations__)
+    assert set(doc_f) == set(summary.SummaryDocument.__annotations__) - {"plan_check"}
     TypeAdapter(summary.SummaryDocument).validate_python(doc_f, strict=True)
     renamed = {**doc, "controller": {**doc["controller"], "protections": doc["controller"]["protections_on"]}}
     del renamed["controller"]["protections_on"]

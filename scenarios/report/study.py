@@ -172,6 +172,9 @@ def validator_study(campaign: Campaign, horizons_h: list[float], floors_kpa: lis
     recorded settings, for the consistency check)."""
     t0 = time.perf_counter()
     mode = _validator_mode(campaign.config)
+    if mode is ValidatorMode.TRAJECTORY:  # its rollouts schedule commitments and its plan check exempts reversions
+        raise CampaignError(f"{campaign.config} ran with the trajectory validator: the study re-checks the "
+                            "single-action validator's verdicts only")
     if mode is not ValidatorMode.FULL:
         raise CampaignError(f"{campaign.config} ran with validator mode {mode.value}: its shadow never judged, "
                             "so its verdicts do not depend on the horizon or the floors")
