@@ -393,11 +393,13 @@ def test_the_loop_logs_its_own_staged_stages_as_commitments(tmp_path):
 
 def test_a_move_the_plant_leaves_is_rechecked_and_backed_out_inside_its_cooldown(tmp_path):
     """S1: the reactor-pressure set-point raised by the largest move at 1.75 h, a quarter
-    hour before the A/C step the shadow cannot know of. At 2.0 h the plant has left the
-    expected path; the re-check from the current state, by the stated rule, recommends
-    backing the move out; the scripted rule proposes it and the validator accepts it
-    0.25 h after the move, inside the set-point's cooldown. The full validator's log has
-    no plan check at all."""
+    hour before the A/C step. At 2.0 h the stripper level reads 2.6 % below the move's
+    expected path (beyond the 1 % this test sets; about the size of its measurement noise),
+    so the plan is re-checked from the current state, which now holds the step: holding the
+    raised set-point is predicted to trip 0.15 h before reverting, so by the stated rule the
+    re-check recommends backing the move out; the scripted rule proposes it and the
+    validator accepts it 0.25 h after the move, inside the set-point's cooldown. The full
+    validator's log has no plan check at all."""
     tight = dict(deviation_pressure_kpa=64.0, deviation_temperature_c=4.0, deviation_level_pct=1.0)
     log = _episode(ValidatorMode.TRAJECTORY, RAISE_P, 7, 2.3, tmp_path, **tight)
     settings = ValidatorSettings(mode=ValidatorMode.TRAJECTORY, **tight)
