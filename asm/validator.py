@@ -60,16 +60,22 @@ class Recheck(str, Enum):
 class ValidatorSettings:
     mode: ValidatorMode = ValidatorMode.FULL
     horizon_h: float = 6.0
-    trip_earlier_h: float = 0.1
+    # The comparisons' tolerances are the shadow's measured error on an action's effect
+    # (asm/data/shadow_error.json: the 90th percentile of |predicted - true| of the
+    # difference to holding, EKF start, 6 h, over the scripted campaigns' proposals on both
+    # suites; docs/asm.md "Soundness"): a difference smaller than what the shadow misjudges
+    # one time in ten is not evidence. Trip times: 0.12 h (the paper's 0.1 h is below the
+    # measured 0.123 h). The margin rule vetoes an action whose margin is below its floor and
+    # below holding's by more than the tolerance (0: by any amount, as before the
+    # measurement). ``predicted_trip`` (a trip where holding has none) has no tolerance.
+    trip_earlier_h: float = 0.12
     pressure_margin_floor_kpa: float = 50.0  # to the 3000 kPa interlock
     temperature_margin_floor_c: float = 10.0  # to the 175 degC interlock
     cooldown_h: float = COOLDOWN_H
     action_budget: int = ACTION_BUDGET
     shadow_step_s: float = SHADOW_STEP_S  # the shadow's RK4 step (a model setting; the plant keeps 1.8 s)
-    # the margin rule's tolerance: an action's margin must be below holding's by more than
-    # this to be vetoed (0: any amount, the rule as it always was); full and trajectory modes
-    pressure_margin_tolerance_kpa: float = 0.0
-    temperature_margin_tolerance_c: float = 0.0
+    pressure_margin_tolerance_kpa: float = 9.4  # measured 9.37 kPa
+    temperature_margin_tolerance_c: float = 0.007  # measured 0.0066 degC
     # trajectory mode: how far the measurement may leave the standing commitment's expected
     # path before the plan is re-checked. Placeholders (the summary's convergence band, 2 %
     # of each span): set from the measured shadow error

@@ -89,3 +89,19 @@ def test_bad_input_is_one_line_and_exit_2(args, message, tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_the_validators_tolerances_are_the_measured_shadow_error():
+    """The margin and trip-time tolerances are the committed measurement's 90th percentiles
+    (asm/data/shadow_error.json, written by docs/scripts/tolerances.py), rounded as stated;
+    the trip-time tolerance never below the paper's 0.1 h."""
+    from pathlib import Path
+
+    from asm.validator import ValidatorSettings
+
+    doc = json.loads((Path(__file__).resolve().parent.parent / "asm" / "data" / "shadow_error.json").read_text())
+    e, s = doc["effect_error"], ValidatorSettings()
+    assert e["pressure_margin_kpa"]["n"] >= 50 and e["trip_time_h"]["n"] >= 20
+    assert s.pressure_margin_tolerance_kpa == round(e["pressure_margin_kpa"]["p90"], 1)
+    assert s.temperature_margin_tolerance_c == round(e["temperature_margin_c"]["p90"], 3)
+    assert s.trip_earlier_h == max(0.1, round(e["trip_time_h"]["p90"], 2))

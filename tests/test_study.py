@@ -46,7 +46,7 @@ def test_the_recheck_reproduces_the_recorded_verdicts(result, scripted):
     assert len(same) == 1 and (same[0].vetoed, same[0].changed_episodes) == (result.recorded.vetoed, ())
 
 
-def test_a_higher_floor_never_vetoes_less(result):
+def test_a_higher_floor_never_vetoes_less(result, scripted):
     assert [(c.horizon_h, c.floor_kpa) for c in result.cells] == [(h, f) for h in HORIZONS for f in FLOORS]
     for h in HORIZONS:
         row = [c for c in result.cells if c.horizon_h == h]
@@ -54,7 +54,12 @@ def test_a_higher_floor_never_vetoes_less(result):
         assert vetoes == sorted(vetoes), (h, vetoes)
         for lower, higher in pairwise(row):  # every veto at a lower floor stays one
             assert set(lower.changed_episodes) <= set(higher.changed_episodes)
-    assert max(c.vetoed for c in result.cells) > 0  # the grid reaches floors that bind
+    # the floors bind where the margin rule compares exactly (tolerance 0); the measured
+    # tolerance lets pass the differences of a few kPa the shadow cannot resolve (here the
+    # stripper-level moves, about 2 kPa below holding's margin), never vetoing more
+    exact = validator_study(scripted, HORIZONS, FLOORS, pressure_tolerance_kpa=0.0)
+    assert max(c.vetoed for c in exact.cells) > 0
+    assert all(t.vetoed <= e.vetoed for t, e in zip(result.cells, exact.cells))
     for c in result.cells:
         assert c.checked == result.recorded.checked
         assert c.veto_rate == c.vetoed / c.checked and c.episodes_changed == len(c.changed_episodes)

@@ -6,6 +6,7 @@ commitments the loop logs."""
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 import json
 import math
 import warnings
@@ -151,21 +152,24 @@ def _old_margin_rule(predicted: Outcome, hold: Outcome, settings: ValidatorSetti
     return out
 
 
+ZERO = replace(ValidatorSettings(), pressure_margin_tolerance_kpa=0.0, temperature_margin_tolerance_c=0.0)
+
+
 def test_with_tolerance_zero_the_margin_rule_is_the_old_one_bit_for_bit():
     values = [-math.inf, -5.0, -0.0, 0.0, 1e-12, 9.999999, 10.0, 30.0, 49.99, 50.0, 50.0 + 1e-9, 80.0,
               math.inf, math.nan]
     for pa, ph, ta, th in itertools.product(values, values, values[::3], values[::3]):
         a, h = _o(p=pa, t=ta), _o(p=ph, t=th)
-        got = [r.field for r in shadow_reasons(a, h, FULL) if r.code == "margin_floor"]
-        assert got == _old_margin_rule(a, h, FULL), (pa, ph, ta, th)
+        got = [r.field for r in shadow_reasons(a, h, ZERO) if r.code == "margin_floor"]
+        assert got == _old_margin_rule(a, h, ZERO), (pa, ph, ta, th)
     # and the reasons, detail text included, are what they always were
-    assert shadow_reasons(_o(p=30.0), _o(p=80.0), FULL)[0].detail == \
+    assert shadow_reasons(_o(p=30.0), _o(p=80.0), ZERO)[0].detail == \
         "margin 30.0 below its floor 50, holding keeps 80.0"
 
 
 def test_a_margin_within_the_tolerance_of_holdings_is_not_vetoed_and_one_beyond_it_is():
     tol = ValidatorSettings(pressure_margin_tolerance_kpa=0.5, temperature_margin_tolerance_c=0.5)
-    assert [r.code for r in shadow_reasons(_o(p=29.9), _o(p=30.0), FULL)] == ["margin_floor"]  # no tolerance
+    assert [r.code for r in shadow_reasons(_o(p=29.9), _o(p=30.0), ZERO)] == ["margin_floor"]  # no tolerance
     assert shadow_reasons(_o(p=29.9), _o(p=30.0), tol) == []  # 0.1 kPa below holding's: within
     assert [r.field for r in shadow_reasons(_o(p=29.4), _o(p=30.0), tol)] == ["reactor_pressure_high"]
     assert shadow_reasons(_o(t=5.9), _o(t=6.0), tol) == []
@@ -174,6 +178,10 @@ def test_a_margin_within_the_tolerance_of_holdings_is_not_vetoed_and_one_beyond_
     # the same tolerance in trajectory mode (one rule for both)
     traj_tol = ValidatorSettings(mode=ValidatorMode.TRAJECTORY, pressure_margin_tolerance_kpa=0.5)
     assert shadow_reasons(_o(p=29.9), _o(p=30.0), traj_tol) == []
+    # the defaults (the measured tolerance, 9.4 kPa): the case of a veto for 0.1 kPa is gone,
+    # a margin 20 kPa below holding's is still vetoed
+    assert shadow_reasons(_o(p=29.9), _o(p=30.0), FULL) == []
+    assert [r.field for r in shadow_reasons(_o(p=10.0), _o(p=30.0), FULL)] == ["reactor_pressure_high"]
 
 
 # --- the plan check ----------------------------------------------------------------------

@@ -140,7 +140,8 @@ def _episode_job(payload: str) -> str:
     worker, as in the campaigns (the parallelism is across episodes)."""
     d = json.loads(payload)
     settings = [ValidatorSettings(mode=ValidatorMode(d["mode"]), horizon_h=h, pressure_margin_floor_kpa=f,
-                                  temperature_margin_floor_c=t) for h, f, t in d["settings"]]
+                                  temperature_margin_floor_c=t, pressure_margin_tolerance_kpa=tol)
+                for h, f, t, tol in d["settings"]]
     out = []
     with threadpool_limits(limits=1):
         for inv in d["invocations"]:
@@ -167,9 +168,11 @@ def _cell(h: float, f: float, checks: list[_Check], column: int) -> StudyCell:
 
 
 def validator_study(campaign: Campaign, horizons_h: list[float], floors_kpa: list[float],
-                    temperature_floor_c: float | None = None) -> StudyResult:
+                    temperature_floor_c: float | None = None,
+                    pressure_tolerance_kpa: float | None = None) -> StudyResult:
     """Re-check every shadow-judged proposal on the grid horizons x floors (and at the
-    recorded settings, for the consistency check)."""
+    recorded settings, for the consistency check); ``pressure_tolerance_kpa``: the margin
+    rule's tolerance on the grid (the default's otherwise)."""
     t0 = time.perf_counter()
     mode = _validator_mode(campaign.config)
     if mode is ValidatorMode.TRAJECTORY:  # its rollouts schedule commitments and its plan check exempts reversions
@@ -180,8 +183,10 @@ def validator_study(campaign: Campaign, horizons_h: list[float], floors_kpa: lis
                             "so its verdicts do not depend on the horizon or the floors")
     temp = RECORDED.temperature_margin_floor_c if temperature_floor_c is None else temperature_floor_c
     grid = [(float(h), float(f)) for h in horizons_h for f in floors_kpa]
-    settings = [[h, f, temp] for h, f in grid] + [[RECORDED.horizon_h, RECORDED.pressure_margin_floor_kpa,
-                                                   RECORDED.temperature_margin_floor_c]]
+    tol = RECORDED.pressure_margin_tolerance_kpa if pressure_tolerance_kpa is None else pressure_tolerance_kpa
+    settings = [[h, f, temp, tol] for h, f in grid] + [[RECORDED.horizon_h, RECORDED.pressure_margin_floor_kpa,
+                                                        RECORDED.temperature_margin_floor_c,
+                                                        RECORDED.pressure_margin_tolerance_kpa]]
     payloads = [json.dumps({"key": run.key, "mode": mode.value, "settings": settings, "invocations": inv})
                 for run in campaign.episodes if (inv := _checkable(run))]
     with worker_pool(WORKERS) as pool:
