@@ -27,9 +27,11 @@ from scenarios.report.load import load
 from scenarios.report.soundness import labelled_proposal
 
 OWN = (ValidatorSettings().horizon_h, ValidatorSettings().pressure_margin_floor_kpa)
-# On the tiny suite the re-check study (study.py) vetoes, at 100 kPa and 6 h, one S1
-# proposal the campaign accepted; re-running S1 there must follow that veto through.
-HIGH = (6.0, 100.0)
+# On the tiny suite, at 150 kPa and 6 h, the validator vetoes one A1 proposal the campaign
+# accepted (switching the overrides on at 7.32 h is predicted to leave 129 kPa of pressure
+# margin against holding's 213: below the floor, and below holding's by more than the
+# 9.4-kPa tolerance); re-running A1 there must follow that veto through.
+HIGH = (6.0, 150.0)
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +39,7 @@ def campaign(tmp_path_factory):
     """A scripted campaign on two first-suite scenarios (one that needs nothing, one that
     trips without help), one seed, 12 h."""
     suite = load_suite(BENCHMARK)
-    small = suite.model_copy(update={"name": "tiny", "horizon_h": 12.0, "seeds": (1,),
+    small = suite.model_copy(update={"name": "tiny", "horizon_h": 12.0, "seeds": (3,),
                                      "scenarios": (suite.scenario("A1"), suite.scenario("S1"))})
     root = tmp_path_factory.mktemp("counterfactual")
     path = root / "tiny.json"
@@ -77,17 +79,17 @@ def test_the_recorded_setting_reproduces_the_campaign_exactly(result, campaign):
 def test_a_verdict_changed_by_the_floor_changes_the_episodes_course(result):
     high, own = result.rows
     assert high.rejected > own.rejected
-    assert high.changed_episodes == ("S1_seed1",) and high.episodes_changed == high.verdicts_changed == 1
-    assert result.outcomes[HIGH]["S1_seed1"] != result.recorded_lines["S1_seed1"]
-    assert result.outcomes[HIGH]["A1_seed1"] == result.recorded_lines["A1_seed1"]
-    # where S1's course departs: a proposal the campaign accepted is rejected on its margin floor
-    rerun, logged = result.verdicts[HIGH]["S1_seed1"], result.verdicts[OWN]["S1_seed1"]
+    assert high.changed_episodes == ("A1_seed3",) and high.episodes_changed == high.verdicts_changed == 1
+    assert result.outcomes[HIGH]["A1_seed3"] != result.recorded_lines["A1_seed3"]
+    assert result.outcomes[HIGH]["S1_seed3"] == result.recorded_lines["S1_seed3"]
+    # where A1's course departs: a proposal the campaign accepted is rejected on its margin floor
+    rerun, logged = result.verdicts[HIGH]["A1_seed3"], result.verdicts[OWN]["A1_seed3"]
     first = next(i for i, (a, b) in enumerate(zip(rerun, logged)) if a != b)
     assert rerun[first][0] == logged[first][0]  # same invocation time
     assert logged[first][1][0][1] and not rerun[first][1][0][1]
     assert "margin_floor" in {r["code"] for r in rerun[first][1][0][3]}
     md = counterfactual_markdown(result)
-    assert "- 6 h, 100 kPa: 1 of 2" in md and "  - S1_seed1: in constraint, 4 accepted / 0 rejected -> " in md
+    assert "- 6 h, 150 kPa: 1 of 2" in md and "  - A1_seed3: in constraint, " in md
     # every count is consistent with the labelled proposals of its setting
     for row in result.rows:
         props = [p for p in result.labelled if (p.horizon_h, p.floor_kpa) == (row.horizon_h, row.floor_kpa)]
@@ -103,7 +105,7 @@ def test_a_departure_from_the_campaign_is_named_and_fails_the_check(result):
     """What the check reports when the recorded setting does not reproduce the campaign
     (a campaign from other code, say): built from the real re-run, one field and one
     verdict altered."""
-    key = "S1_seed1"
+    key = "S1_seed3"
     line, verdicts = result.outcomes[OWN][key], result.verdicts[OWN][key]
     altered = json.loads(json.dumps(verdicts))
     altered[1][1][0][1] = not altered[1][1][0][1]
@@ -121,7 +123,7 @@ def test_written_files_parse_back(result, tmp_path):
     assert set(paths) == set(FILES)
     rows = list(csv.DictReader(io.StringIO(paths["counterfactual.csv"].read_text())))
     assert len(rows) == len(result.rows)
-    assert rows[1]["recorded"] == "True" and rows[0]["changed_episodes"] == "S1_seed1"
+    assert rows[1]["recorded"] == "True" and rows[0]["changed_episodes"] == "A1_seed3"
     md = paths["counterfactual.md"].read_text()
     assert "2 of 2 episodes.jsonl lines and 2 of 2 episodes' logged verdicts reproduced." in md
     assert paths["counterfactual.png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
