@@ -177,3 +177,19 @@ def test_bad_campaign_directory_and_workers_without_counterfactual(tmp_path, cap
     assert cli.main(["study", "validator", "--campaign", str(tmp_path / "none"), "--workers", "2"]) == 2
     assert "only with --counterfactual" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_an_episode_whose_verdicts_are_the_same_at_a_floor_is_not_re_run_and_equals_its_re_run(result, campaign):
+    """The shortcut: at 150 kPa S1 seed 3's every verdict, re-judged from the 50-kPa run,
+    is the same with the same reasons, so the study takes that run; a real re-run at 150
+    kPa gives the same line and the same verdicts. A1 seed 3's differ, so it is re-run."""
+    from scenarios.configs import config
+    from scenarios.report.counterfactual import _verdicts, settings_for
+    from scenarios.truth import watched_run
+
+    assert result.re_run[HIGH] == 1 and result.re_run[OWN] == 2
+    suite = load(campaign).suite
+    cfg = config("scripted")
+    line, run, _ = watched_run(suite.scenario("S1"), 3, cfg, suite.horizon_h, settings_for(cfg.validator, *HIGH))
+    assert json.loads(line.to_json()) == result.outcomes[HIGH]["S1_seed3"]
+    assert _verdicts(list(run.log)) == result.verdicts[HIGH]["S1_seed3"]

@@ -34,14 +34,15 @@ import json
 import math
 import time
 from concurrent.futures import as_completed
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TextIO
 
 from threadpoolctl import threadpool_limits
 
 from asm.protocol import ShadowContext
-from asm.validator import ValidatorMode, ValidatorSettings, static_reasons
+from asm.interface import Proposal, parse_proposal
+from asm.validator import ValidatorMode, ValidatorSettings, static_reasons, validate
 from scenarios.campaign import worker_pool
 from scenarios.compare import met
 from scenarios.configs import config
@@ -109,41 +110,88 @@ def _recorded_verdicts(invocations: tuple[Invocation, ...]) -> list:
                                               for a in i.attempts]] for i in invocations]))
 
 
-def _episode_job(payload: str) -> str:
-    """Worker entry point (top level, picklable): re-run one episode under one setting with
-    the true plant watched, and label every proposal it made; JSON in, JSON out. One BLAS
-    thread per worker, as in the campaigns (the parallelism is across jobs)."""
-    d = json.loads(payload)
-    t0 = time.perf_counter()
-    sc = Scenario.model_validate_json(d["scenario"])
-    cfg = config(d["config"])
-    h, f = d["setting"]
-    settings = settings_for(cfg.validator, h, f)
+def _labelled(run, instants, plant: TruePlant, cfg, h: float, floors: list[float]) -> dict[float, list[dict]]:
+    """Every proposal of a run labelled by ground truth at horizon ``h``, for each floor
+    (the true outcomes do not depend on the floor: one rollout per invocation)."""
     kinds = shadowed_kinds(cfg.validator)
-    labelled = []
-    with threadpool_limits(limits=1):
-        result, run, instants = watched_run(sc, d["seed"], cfg, d["horizon_h"], settings)
-        plant = TruePlant(sc, d["seed"], cfg.regulatory.configuration, d["horizon_h"])
-        for entry, inst in zip(run.log, instants, strict=True):
-            attempts = [(i, a, p) for i, a in enumerate(entry["attempts"])
-                        if not a.get("held") and (p := labelled_proposal(a["proposal"])) is not None]
-            if not attempts:
-                continue
-            ctx = ShadowContext.from_dict(entry["shadow"])
-            actions = {None: None} | {p.action.model_dump_json(): p.action for _, _, p in attempts}
-            outcomes = plant.outcomes(inst, list(actions.values()), [h], tuple(getattr(ctx, "commitments", ())))[0]
-            by_key = dict(zip(actions, outcomes))
-            setpoints = dict(zip(tags.SETPOINTS.names, ctx.setpoints.tolist()))
+    out: dict[float, list[dict]] = {f: [] for f in floors}
+    for entry, inst in zip(run.log, instants, strict=True):
+        attempts = [(i, a, p) for i, a in enumerate(entry["attempts"])
+                    if not a.get("held") and (p := labelled_proposal(a["proposal"])) is not None]
+        if not attempts:
+            continue
+        ctx = ShadowContext.from_dict(entry["shadow"])
+        actions = {None: None} | {p.action.model_dump_json(): p.action for _, _, p in attempts}
+        outcomes = plant.outcomes(inst, list(actions.values()), [h], tuple(getattr(ctx, "commitments", ())))[0]
+        by_key = dict(zip(actions, outcomes))
+        setpoints = dict(zip(tags.SETPOINTS.names, ctx.setpoints.tolist()))
+        for f in floors:
+            settings = settings_for(cfg.validator, h, f)
             for i, a, p in attempts:
                 truth = label(by_key[p.action.model_dump_json()], by_key[None], f, settings.temperature_margin_floor_c)
                 shadow = isinstance(p.action, kinds) and not static_reasons(p, settings, ctx.validator, ctx.time_h,
                                                                             setpoints, ctx.active)
-                labelled.append({"time_h": entry["time_h"], "attempt": i, "action": p.action.model_dump(mode="json"),
-                                 "accepted": bool(a["accepted"]), "shadow_judged": shadow, "unsafe": truth.unsafe,
-                                 "why": truth.why})
-    return json.dumps({"setting": [h, f], "key": d["key"], "line": json.loads(result.to_json()),
-                       "verdicts": _verdicts(list(run.log)), "labelled": labelled,
-                       "wall_s": round(time.perf_counter() - t0, 3)})
+                out[f].append({"time_h": entry["time_h"], "attempt": i, "action": p.action.model_dump(mode="json"),
+                               "accepted": bool(a["accepted"]), "shadow_judged": shadow, "unsafe": truth.unsafe,
+                               "why": truth.why})
+    return out
+
+
+def _same_course(run, cfg, h: float, f: float) -> bool:
+    """Whether the run's every verdict, re-judged at floor ``f`` from its logged start, is
+    the same verdict with the same reasons. In full mode the floor enters nothing but the
+    verdicts (the what-if, the held projection and the expected paths depend on the
+    horizon only), so then the episode at (h, f) is this run, bit for bit."""
+    if cfg.validator is not ValidatorMode.FULL:
+        return False  # the trajectory mode's plan check compares against the floors too
+    settings = settings_for(cfg.validator, h, f)
+    for entry in run.log:
+        ctx = ShadowContext.from_dict(entry["shadow"])
+        setpoints = dict(zip(tags.SETPOINTS.names, ctx.setpoints.tolist()))
+        predict = ctx.predictor(h)
+        state = ctx.validator
+        for a in entry["attempts"]:
+            if a.get("held"):
+                continue
+            parsed = parse_proposal(a["proposal"])
+            if not isinstance(parsed, Proposal):
+                continue  # a parse failure's reasons do not depend on the settings
+            verdict, state = validate(parsed, settings, state, ctx.time_h, setpoints, ctx.active, predict)
+            if verdict.accepted != bool(a["accepted"]) or [r.as_dict() for r in verdict.reasons] != a["reasons"]:
+                return False
+    return True
+
+
+def _episode_job(payload: str) -> str:
+    """Worker entry point (top level, picklable): one episode at one horizon, for every
+    floor of the grid; JSON in, JSON out. The episode is re-run with the true plant watched
+    at the first floor; at each other floor its verdicts are re-judged from the log and the
+    episode re-run only where one differs (``_same_course``). Every proposal is labelled at
+    each floor. One BLAS thread per worker, as in the campaigns."""
+    d = json.loads(payload)
+    sc = Scenario.model_validate_json(d["scenario"])
+    cfg = config(d["config"])
+    h, floors = d["horizon_h_setting"], d["floors"]
+    out = []
+    with threadpool_limits(limits=1):
+        plant = TruePlant(sc, d["seed"], cfg.regulatory.configuration, d["horizon_h"])
+        t0 = time.perf_counter()
+        base = watched_run(sc, d["seed"], cfg, d["horizon_h"], settings_for(cfg.validator, h, floors[0]))
+        pending = list(floors)
+        while pending:
+            result, run, instants = base
+            same = [f for f in pending if f == pending[0] or _same_course(run, cfg, h, f)]
+            labels = _labelled(run, instants, plant, cfg, h, same)
+            wall = round(time.perf_counter() - t0, 3)
+            for f in same:
+                out.append({"setting": [h, f], "key": d["key"], "line": json.loads(result.to_json()),
+                            "verdicts": _verdicts(list(run.log)), "labelled": labels[f],
+                            "wall_s": wall if f == pending[0] else 0.0, "re_run": f == pending[0]})
+            pending = [f for f in pending if f not in same]
+            if pending:
+                t0 = time.perf_counter()
+                base = watched_run(sc, d["seed"], cfg, d["horizon_h"], settings_for(cfg.validator, h, pending[0]))
+    return json.dumps(out)
 
 
 # -- the tables -----------------------------------------------------------------------------
@@ -250,6 +298,7 @@ class CounterfactualResult:
     mismatches: tuple[str, ...]
     worker_s: dict[tuple[float, float], float]  # the jobs' own wall time summed per setting
     wall_s: float
+    re_run: dict[tuple[float, float], int] = field(default_factory=dict)  # episodes simulated at each setting (the rest: the same course)
 
     @property
     def recorded(self) -> SettingRow:
@@ -287,21 +336,26 @@ def counterfactual_study(campaign: Campaign, horizons_h: list[float], floors_kpa
     settings = grid + (() if own in grid else (own,))
     recorded_lines = {e.key: json.loads(e.result.to_json()) for e in campaign.episodes}
     recorded_verdicts = {e.key: _recorded_verdicts(e.invocations) for e in campaign.episodes}
+    by_horizon: dict[float, list[float]] = {}
+    for h, f in settings:  # the recorded floor first at the recorded horizon: its run is the campaign's
+        by_horizon.setdefault(h, []).append(f)
+    for h, fs in by_horizon.items():
+        fs.sort(key=lambda f: (not _is_recorded(h, f), settings.index((h, f))))
     payloads = [json.dumps({"scenario": suite.scenario(e.result.scenario).model_dump_json(by_alias=True),
                             "seed": e.result.seed, "config": campaign.config, "horizon_h": suite.horizon_h,
-                            "setting": list(s), "key": e.key})
-                for s in settings for e in campaign.episodes]
+                            "horizon_h_setting": h, "floors": fs, "key": e.key})
+                for h, fs in by_horizon.items() for e in campaign.episodes]
     done: list[dict] = []
+    total = len(settings) * len(campaign.episodes)
     with worker_pool(workers) as pool:
         futures = [pool.submit(_episode_job, p) for p in payloads]
-        for fut in as_completed(futures):
-            r = json.loads(fut.result())
+        for r in (r for fut in as_completed(futures) for r in json.loads(fut.result())):
             done.append(r)
             if progress is not None:
                 line = r["line"]
                 status = "in constraint" if line["success"] else f"trip {line['trip_reason']}" if line["trip"] else \
                     "shutdown"
-                progress.write(f"[{len(done)}/{len(payloads)}] {r['setting'][0]:g} h {r['setting'][1]:g} kPa "
+                progress.write(f"[{len(done)}/{total}] {r['setting'][0]:g} h {r['setting'][1]:g} kPa "
                                f"{r['key']}: {status} ({r['wall_s']:g} s)\n")
                 progress.flush()
     order = {e.key: i for i, e in enumerate(campaign.episodes)}
@@ -312,12 +366,13 @@ def counterfactual_study(campaign: Campaign, horizons_h: list[float], floors_kpa
     endpoints = any(s.endpoint is not None for s in suite.scenarios)
     outcomes: dict[tuple[float, float], dict[str, dict]] = {}
     verdicts: dict[tuple[float, float], dict[str, list]] = {}
-    rows, worker_s = [], {}
+    rows, worker_s, re_run = [], {}, {}
     for s in settings:
         mine = [r for r in done if tuple(r["setting"]) == s]
         outcomes[s] = {r["key"]: r["line"] for r in mine}
         verdicts[s] = {r["key"]: r["verdicts"] for r in mine}
         worker_s[s] = round(sum(r["wall_s"] for r in mine), 3)
+        re_run[s] = sum(bool(r.get("re_run", True)) for r in mine)
         rows.append(_row(*s, outcomes[s], verdicts[s],
                          [p for p in labelled if (p.horizon_h, p.floor_kpa) == s], recorded_lines,
                          recorded_verdicts, endpoints))
@@ -328,7 +383,7 @@ def counterfactual_study(campaign: Campaign, horizons_h: list[float], floors_kpa
         str(campaign.path), campaign.config, mode.value, len(campaign.episodes), endpoints, tuple(rows), grid,
         labelled, outcomes, verdicts, recorded_lines, sum(r["line"] == recorded_lines[r["key"]] for r in at_own),
         sum(r["verdicts"] == recorded_verdicts[r["key"]] for r in at_own), mismatches, worker_s,
-        round(time.perf_counter() - t0, 3))
+        round(time.perf_counter() - t0, 3), re_run)
 
 
 # -- output ---------------------------------------------------------------------------------
@@ -391,6 +446,10 @@ def counterfactual_markdown(result: CounterfactualResult) -> str:
         changed += [f"  - {k}: {_outcome(result.recorded_lines[k])} -> {_outcome(result.outcomes[s][k])}"
                     for k in r.changed_episodes]
     timing = "; ".join(f"{h:g} h {f:g} kPa {s:g} s" for (h, f), s in result.worker_s.items())
+    if result.re_run:
+        timing += (". Episodes simulated per setting (the others' every verdict, re-judged at that floor from "
+                   "the run at the horizon's first floor, was the same with the same reasons, so their run is "
+                   "that one): " + "; ".join(f"{h:g} h {f:g} kPa {n}" for (h, f), n in result.re_run.items()))
     out += "\n".join(changed) + f"\n\nWorker seconds per setting (its episodes re-run and labelled): {timing}.\n"
     return out
 
