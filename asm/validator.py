@@ -77,11 +77,13 @@ class ValidatorSettings:
     pressure_margin_tolerance_kpa: float = 9.4  # measured 9.37 kPa
     temperature_margin_tolerance_c: float = 0.007  # measured 0.0066 degC
     # trajectory mode: how far the measurement may leave the standing commitment's expected
-    # path before the plan is re-checked. Placeholders (the summary's convergence band, 2 %
-    # of each span): set from the measured shadow error
-    deviation_pressure_kpa: float = 64.0
-    deviation_temperature_c: float = 4.0
-    deviation_level_pct: float = 2.0
+    # path before the plan is re-checked: the EKF shadow's measured 1-h holding error
+    # (asm/data/shadow_error.json, "holding_error_1h"), the larger of the two suites' 90th
+    # percentiles (the second suite's misleading transmitters make it large): a departure
+    # the shadow makes one time in ten on its own is not evidence that the plant left the plan
+    deviation_pressure_kpa: float = 154.0
+    deviation_temperature_c: float = 0.7
+    deviation_level_pct: float = 24.0
 
 
 @dataclass(frozen=True)

@@ -105,3 +105,16 @@ def test_the_validators_tolerances_are_the_measured_shadow_error():
     assert s.pressure_margin_tolerance_kpa == round(e["pressure_margin_kpa"]["p90"], 1)
     assert s.temperature_margin_tolerance_c == round(e["temperature_margin_c"]["p90"], 3)
     assert s.trip_earlier_h == max(0.1, round(e["trip_time_h"]["p90"], 2))
+
+
+def test_the_plan_checks_deviation_tolerances_are_the_measured_holding_error():
+    from pathlib import Path
+
+    from asm.validator import ValidatorSettings
+
+    doc = json.loads((Path(__file__).resolve().parent.parent / "asm" / "data" / "shadow_error.json").read_text())
+    h, s = doc["holding_error_1h"], ValidatorSettings()
+    worst = lambda key: max(h["first_suite"][key], h["second_suite"][key])  # noqa: E731
+    assert s.deviation_pressure_kpa == round(worst("pressure_kpa_p90"))
+    assert s.deviation_temperature_c == round(worst("temperature_c_p90"), 1)
+    assert s.deviation_level_pct == round(worst("level_pct_p90"))
