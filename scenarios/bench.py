@@ -81,14 +81,11 @@ def labelling_times(repeats: int = 3) -> dict[str, float]:
     """Ground-truth labels (scenarios.truth) for eight proposals at one invocation of the
     issue's episode (4 h into S1 seed 1): the true plant under each and holding over 6 h,
     in one batched call and one proposal at a time (each with its own holding run, as a
-    labeller without batching pays); and the soundness study's whole judgement of the eight
-    (labels, three shadow starts, both validator modes), per proposal."""
+    labeller without batching pays)."""
     from asm.protocol import Reply
     from asm.validator import ValidatorMode, ValidatorSettings
     from scenarios.episode import supervised_run
-    from scenarios.report.soundness import Draw, Instant, Settings, judge
     from scenarios.truth import TruePlant, Watch
-    from asm.protocol import ShadowContext
     from tep_casadi.regulatory.actions import parse_action
 
     class Hold:
@@ -109,14 +106,9 @@ def labelling_times(repeats: int = 3) -> dict[str, float]:
         plant.outcomes(inst, [None, actions[0]], [6.0])  # load the compiled code
         batched = best_time_s(lambda: plant.outcomes(inst, [None, *actions], [6.0]), repeats)
         alone = best_time_s(lambda: [plant.outcomes(inst, [None, a], [6.0]) for a in actions], repeats)
-        instant = Instant(suite.name, scenario, EPISODE[1], cfg.name, suite.horizon_h, inst,
-                          ShadowContext.from_dict(run.log[i]["shadow"]), ())
-        draws = [Draw(a, "bench") for a in actions]
-        whole = best_time_s(lambda: judge(instant, draws, Settings((6.0,), (50.0,))), repeats)
     n = len(actions)
     return {"label_8x6h_batched_s": round(batched, 3), "label_8x6h_one_by_one_s": round(alone, 3),
-            "labels_per_s_batched": round(n / batched, 2), "labels_per_s_one_by_one": round(n / alone, 2),
-            "judged_per_s": round(n / whole, 2)}
+            "labels_per_s_batched": round(n / batched, 2), "labels_per_s_one_by_one": round(n / alone, 2)}
 
 
 _FIRST_SCAN = """
@@ -226,8 +218,7 @@ def _rows(r: dict) -> list[Row]:
                         hps(6.0 * 9, r["label_8x6h_batched_s"])))
         rows.append(Row("the same labels one proposal at a time (each with its holding run)",
                         r["labels_per_s_one_by_one"], "proposals/s", "-", None, hps(6.0 * 16, r["label_8x6h_one_by_one_s"])))
-        rows.append(Row("soundness judgement (labels, 3 shadow starts, 2 validator modes)", r["judged_per_s"],
-                        "proposals/s", "-", None))
+
     if "jacobian_compile_s" in r:
         rows.append(Row("sensitivity Jacobians compiled on an empty cache", r["jacobian_compile_s"], "s",
                         "<= 90 s, <= 1.5 GB", r["jacobian_compile_s"] <= 90 and r["jacobian_compile_peak_gb"] <= 1.5))
