@@ -20,7 +20,7 @@ is the oracle's, so every instant carries the operator's estimate as well.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -221,8 +221,6 @@ def contexts(ctx: ShadowContext, inst: TrueInstant) -> dict[str, ShadowContext]:
     (``ekf``: its state and inferred disturbances and biases), the nominal model from that
     estimate (``nominal``: no disturbance inferred, sound instruments, as the paper's
     shadow) and the true state (``oracle``: its current disturbance signals and faults)."""
-    from dataclasses import replace
-
     ekf = replace(ctx, start=inst.ekf_start, w_held=inst.ekf_w, faults=inst.ekf_faults)
     return {"ekf": ekf, "nominal": replace(ekf, w_held=None, faults=HeldFaults()),
             "oracle": replace(ctx, start=inst.end.plant, w_held=inst.w_now, faults=inst.faults_now)}

@@ -637,8 +637,8 @@ def _figure(result: SoundnessResult) -> tuple[bytes, bytes]:
 
     h, f = DEFAULT.horizon_h, DEFAULT.pressure_margin_floor_kpa
     rows = [r for r in result.confusion if r.horizon_h == h and r.floor_kpa == f]
-    if not rows:
-        rows = [r for r in result.confusion if r.horizon_h == rows[0].horizon_h] if rows else list(result.confusion)
+    if not rows:  # a grid without the default setting: show every row
+        rows = list(result.confusion)
     fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.4))
     for ax, (what, lo, hi, title) in zip(axes, (("false_accept_rate", "false_accept_low", "false_accept_high",
                                                 "false-accept rate (of unsafe)"),
