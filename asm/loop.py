@@ -17,7 +17,7 @@ benchmark's episode runner, or a user's script - builds the plant and scores the
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Protocol, Sequence, TypedDict
+from typing import Callable, Generator, Protocol, Sequence, TypedDict
 
 import numpy as np
 
@@ -302,10 +302,65 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
     top: scheduled set-point ``changes``, ``supervisor`` judged by the validator under
     ``settings``, invoked by ``policy``, shadows started by ``source``. Stops at a trip or
     an ordered shutdown. ``max_stretch_scans``: scans per compiled call at most (1: scan
-    by scan, the unfused loop; the run is the same either way). Every invocation logs the
-    layer's standing commitments (staged procedure stages not yet applied); in trajectory
-    mode every rollout schedules them (the supervisor's what-if, the validator's shadow and
-    the expected path of an accepted action) and the plan check runs (``_plan_check``)."""
+    by scan, the unfused loop; the run is the same either way). The loop itself is
+    ``LoopSession``; this drives it with ``supervisor``."""
+    session = LoopSession(sim, changes, settings, policy, source, n_scans, operating_target, max_stretch_scans)
+    while session.request is not None:
+        session.answer(supervisor.propose(session.request))
+    return session.run
+
+
+class LoopSession:
+    """The ASM loop run by its caller, one supervisor call at a time: ``request`` is the
+    call the loop waits on (None once the run has ended), ``answer(reply)`` gives the
+    loop the supervisor's reply and returns the validator's record of it, ``run`` is the
+    finished run. ``run_loop`` drives it with an in-process supervisor; the MCP server and
+    the Gymnasium environment drive it from outside, so a client's episode is the same
+    loop, record for record, as a built-in supervisor's."""
+
+    def __init__(self, sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], settings: ValidatorSettings,
+                 policy: InvocationPolicy, source: ShadowSource, n_scans: int, operating_target: bool = True,
+                 max_stretch_scans: int = MAX_STRETCH_SCANS) -> None:
+        self._attempts: list[AttemptEntry] = []
+        self._steps = _loop(sim, changes, settings, policy, source, n_scans, operating_target, max_stretch_scans,
+                            self._attempts.append)
+        self.request: Request | None = None
+        self._run: LoopRun | None = None
+        self._advance(None)
+
+    def _advance(self, reply: Reply | None) -> None:
+        try:
+            self.request = next(self._steps) if reply is None else self._steps.send(reply)
+        except StopIteration as stop:
+            self.request, self._run = None, stop.value
+
+    def answer(self, reply: Reply) -> AttemptEntry:
+        """The supervisor's reply to ``request``: the loop validates it and runs on to the
+        next call (a revision of a rejected proposal, the next invocation, or the end)."""
+        if self.request is None:
+            raise RuntimeError("the loop has ended: there is no request to answer")
+        self._advance(reply)
+        return self._attempts[-1]
+
+    @property
+    def done(self) -> bool:
+        return self.request is None
+
+    @property
+    def run(self) -> LoopRun:
+        if self._run is None:
+            raise RuntimeError("the loop has not ended")
+        return self._run
+
+
+def _loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], settings: ValidatorSettings,
+          policy: InvocationPolicy, source: ShadowSource, n_scans: int, operating_target: bool,
+          max_stretch_scans: int, on_attempt: Callable[[AttemptEntry], None]) -> Generator[Request, Reply, LoopRun]:
+    """The loop as a generator: it yields each supervisor request and takes the reply
+    back. Every invocation logs the layer's standing commitments (staged procedure stages
+    not yet applied); in trajectory mode every rollout schedules them (the supervisor's
+    what-if, the validator's shadow and the expected path of an accepted action) and the
+    plan check runs (``_plan_check``)."""
     changes = sorted(changes, key=lambda s: s.time_h)
     # the layer's own entries of ``changes`` (staged procedure stages not yet applied), by
     # identity: the caller's scheduled changes are not commitments of the layer
@@ -412,7 +467,7 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
             "shadow": context.as_dict(), "attempts": []}
         reply: Reply | None = None
         for _attempt in range(2):  # the proposal and one revision
-            reply = supervisor.propose(Request(summ, now, shadow, reasons, reply, batch))
+            reply = yield Request(summ, now, shadow, reasons, reply, batch)
             record: AttemptEntry = {"proposal": reply.text}
             proposal = None
             if reply.fault is not None:  # the supervisor could not decide: hold, and say why
@@ -432,6 +487,7 @@ def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], superv
                 transcripts.append(reply.transcript)
                 record["transcript"] = reply.transcript.as_dict()
             entry["attempts"].append(record)
+            on_attempt(record)
             if reply.fault is not None:
                 break
             if proposal is not None:

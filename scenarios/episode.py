@@ -24,8 +24,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
 from asm.interface import Diagnosis
 from asm.invocation import InvocationPolicy
-from asm.loop import EstimatedStart, LoopRun, ShadowSource, run_loop
-from asm.protocol import ShadowStart, Supervisor
+from asm.loop import AttemptEntry, EstimatedStart, LoopRun, LoopSession, ShadowSource
+from asm.protocol import Reply, Request, ShadowStart, Supervisor
 from asm.scripted import ScriptedSupervisor
 from asm.search import SearchSupervisor
 from asm.transcript import model_usage
@@ -313,21 +313,60 @@ def supervised_run(scenario: Scenario, seed: int, config: Config, horizon_h: flo
                    ) -> tuple[EpisodeResult, LoopRun]:
     """``run_supervised_episode`` with the loop's own record; ``watch`` wraps the shadow
     source (the benchmark's ground truth reads the true plant at each invocation there)."""
-    if not config.supervised:
-        raise CampaignError(f"configuration {config.name} has no supervisor: run it with run_episode")
-    sim = simulator_for(scenario, seed, config.regulatory.configuration, horizon_h)
-    source = _source(start or config.shadow_start, sim, config.bias_tags)
-    if watch is not None:
-        source = watch(source, sim)
-    t0 = time.perf_counter()
-    run = run_loop(sim, scenario.setpoints, supervisor or supervisor_for(config, scenario, seed),
-                   settings or ValidatorSettings(mode=config.validator), policy, source,
-                   int(round(horizon_h / SCAN_H)), config.operating_target)
-    if trajectory_path is not None:
-        save_trajectory(trajectory_path, run.record)
-    if log_path is not None:
-        atomic_write(log_path, "".join(json.dumps(e, separators=(",", ":")) + "\n" for e in run.log))
-    return _result(scenario, seed, config, sim, run.record, horizon_h, t0, run), run
+    session = EpisodeSession(scenario, seed, config, horizon_h, settings, policy, start, watch)
+    supervisor = supervisor or supervisor_for(config, scenario, seed)
+    while session.request is not None:
+        session.answer(supervisor.propose(session.request))
+    return session.finish(log_path, trajectory_path)
+
+
+class EpisodeSession:
+    """One supervised episode whose supervisor is driven from outside, one call at a time
+    (the MCP server, the Gymnasium environment): ``request`` is what the supervisor is
+    asked (None once the episode has ended), ``answer`` gives the layer its reply and
+    returns the validator's record, ``finish`` scores the episode. ``supervised_run``
+    drives the same session with an in-process supervisor, so an outside client's episode
+    line equals the one the same policy gives in process."""
+
+    def __init__(self, scenario: Scenario, seed: int, config: Config, horizon_h: float = 48.0,
+                 settings: ValidatorSettings | None = None, policy: InvocationPolicy = InvocationPolicy(),
+                 start: ShadowStart | None = None,
+                 watch: Callable[[ShadowSource, ClosedLoopSimulator], ShadowSource] | None = None) -> None:
+        if not config.supervised:
+            raise CampaignError(f"configuration {config.name} has no supervisor: run it with run_episode")
+        self.scenario, self.seed, self.config, self.horizon_h = scenario, seed, config, horizon_h
+        self.policy = policy
+        self.sim = simulator_for(scenario, seed, config.regulatory.configuration, horizon_h)
+        source = _source(start or config.shadow_start, self.sim, config.bias_tags)
+        if watch is not None:
+            source = watch(source, self.sim)
+        self._t0 = time.perf_counter()
+        self.loop = LoopSession(self.sim, scenario.setpoints, settings or ValidatorSettings(mode=config.validator),
+                                policy, source, int(round(horizon_h / SCAN_H)), config.operating_target)
+
+    @property
+    def request(self) -> Request | None:
+        return self.loop.request
+
+    def answer(self, reply: Reply) -> AttemptEntry:
+        return self.loop.answer(reply)
+
+    def finish(self, log_path: Path | None = None,
+               trajectory_path: Path | None = None) -> tuple[EpisodeResult, LoopRun]:
+        """The episode's result and the loop's record (the episode must have ended);
+        optionally its trajectory and invocation log, written atomically."""
+        run = self.loop.run
+        if trajectory_path is not None:
+            save_trajectory(trajectory_path, run.record)
+        if log_path is not None:
+            atomic_write(log_path, invocation_log(run))
+        return _result(self.scenario, self.seed, self.config, self.sim, run.record, self.horizon_h, self._t0,
+                       run), run
+
+
+def invocation_log(run: LoopRun) -> str:
+    """The episode's ``.log.jsonl``: one line per invocation."""
+    return "".join(json.dumps(e, separators=(",", ":")) + "\n" for e in run.log)
 
 
 def save_trajectory(path: Path, rec: ScanRecord) -> None:
