@@ -24,6 +24,9 @@ MAX_PROPOSAL_CHARS = 4096  # a proposal is a few hundred characters; longer is r
 MAX_MOVE = {t.name: 0.25 * t.span for t in tags.SETPOINTS}
 COOLDOWN_H = 0.5
 ACTION_BUDGET = 8  # accepted actions (other than "none") per episode
+# what-if calls per invocation a supervisor may make (a model's tool budget, the MCP
+# server's what_if): enough to compare holding with three candidates
+WHAT_IF_CALLS = 4
 
 
 class Diagnosis(str, Enum):

@@ -31,7 +31,7 @@ STUDY_WORKERS = 2
 
 from scenarios.configs import BASELINE_CONFIG, BUILT_IN, REFERENCE_CONFIG, ModelOptions, Supervision, config
 from scenarios.episode import simulator_for
-from scenarios.model import load_suite
+from scenarios.model import CampaignError, load_suite
 
 
 def _cmd_detection(args: argparse.Namespace) -> int:
@@ -97,6 +97,40 @@ def _cmd_whatif(args: argparse.Namespace) -> int:
     the scenario's plant under the baseline to ``--at`` with the EKF alongside, the
     shadow from the estimate under the action and under holding, then the true plant."""
     print(json.dumps(run_whatif(args), indent=None if args.json else 2))
+    return 0
+
+
+def _cmd_mcp(args: argparse.Namespace) -> int:
+    """Serve one supervised episode over stdio to an MCP client (scenarios/mcp_server.py);
+    everything is checked before the server starts, so a refusal is one line on stderr."""
+    from scenarios.mcp_server import check_out, serve
+
+    paths = [Path(args.suite)] if args.suite else [BENCHMARK, BENCHMARK_V2]
+    found = None
+    for path in paths:
+        try:
+            suite = load_suite(path)
+        except CampaignError as exc:
+            raise plant_cli.BadInput(f"argument --suite: {exc}") from None
+        if args.scenario in {s.id for s in suite.scenarios}:
+            found = suite, suite.scenario(args.scenario)
+            break
+    if found is None:
+        raise plant_cli.BadInput(f"argument --scenario: unknown scenario {args.scenario!r}")
+    suite, scenario = found
+    try:
+        cfg = config(args.config)
+    except CampaignError as exc:
+        raise plant_cli.BadInput(f"argument --config: {exc}") from None
+    if not cfg.supervised:
+        raise plant_cli.BadInput(f"argument --config: {cfg.name} has no supervisor to replace; choose a supervised "
+                                 "configuration (e.g. scripted, scripted-oracle)")
+    horizon_h = suite.horizon_h if args.horizon_h is None else args.horizon_h
+    if not 0 < horizon_h <= suite.horizon_h:
+        raise plant_cli.BadInput(f"argument --horizon-h: {horizon_h:g} h must be in (0, {suite.horizon_h:g}]")
+    out = None if args.out is None else Path(args.out)
+    check_out(out)
+    serve(scenario, args.seed, cfg, horizon_h, out)
     return 0
 
 
@@ -405,6 +439,18 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"the shadow's RK4 step, s: 1.8, 3.6 or 7.2 (default {SHADOW_STEP_S:g}; the plant keeps 1.8)")
     wi.add_argument("--json", action="store_true")
     wi.set_defaults(func=_cmd_whatif)
+    mcp = sub.add_parser("mcp", help="serve one supervised episode to an MCP client over stdio (the client "
+                                     "is the supervisor)")
+    mcp.add_argument("--scenario", required=True, help="a scenario id of the suite (default: v1, then v2)")
+    mcp.add_argument("--seed", type=int, default=1, help="the episode's noise seed")
+    mcp.add_argument("--config", default="scripted",
+                     help="the supervised configuration whose regulatory layer, validator and shadow start the "
+                          "episode uses; its supervisor is the client")
+    mcp.add_argument("--suite", default=None, help="suite JSON (default: search v1, then v2)")
+    mcp.add_argument("--horizon-h", type=float, default=None, help="episode length, h (default: the suite's)")
+    mcp.add_argument("--out", default=None,
+                     help="directory for the ended episode's episodes.jsonl line, log and supervisor record")
+    mcp.set_defaults(func=_cmd_mcp)
     report = sub.add_parser("report", help="the paper's tables and figures and the episode viewer from campaigns")
     report.add_argument("dirs", nargs="+", help="campaign directories of one suite")
     report.add_argument("--out", required=True, help="report directory (a previous report there is replaced)")

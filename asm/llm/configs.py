@@ -16,6 +16,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from asm.interface import WHAT_IF_CALLS
 from asm.protocol import ShadowStart
 from asm.validator import ValidatorMode
 
@@ -65,7 +66,7 @@ class ModelConfig(BaseModel):
     validator: ValidatorMode
     shadow_start: ShadowStart
     provider_order: tuple[str, ...] = ()  # OpenRouter provider pinning (no fallbacks)
-    max_tool_calls: int = Field(default=4, ge=0)  # what-if calls per invocation
+    max_tool_calls: int = Field(default=WHAT_IF_CALLS, ge=0)  # what-if calls per invocation
     timeout_s: float = Field(default=600.0, gt=0)
     max_retries: int = Field(default=4, ge=0)  # the SDK's own retries on 408/409/429/5xx and resets
     base_url: str | None = None  # None: the provider's default
