@@ -111,6 +111,60 @@ def labelling_times(repeats: int = 3) -> dict[str, float]:
             "labels_per_s_batched": round(n / batched, 2), "labels_per_s_one_by_one": round(n / alone, 2)}
 
 
+MCP_EPISODE_H = 12.0  # the MCP overhead's episode: S1 seed 1 held for 12 h (alarms and periodic invocations)
+
+
+def mcp_overhead_times(repeats: int = 3) -> dict[str, float]:
+    """The MCP path's cost per invocation, the client's own time excluded: an episode
+    served over stdio (``tep-asm mcp``) to the SDK's client, which holds at every
+    invocation with three calls, status, summary and propose. Status and summary simulate
+    nothing (the summary is built by the loop either way), so their round trips are the
+    path's own cost; propose runs the episode on to the next invocation, and its transport
+    is taken as one more status round trip. Per invocation: status + summary + status.
+    Measured directly, not as a difference of two episodes' times, which on a shared
+    machine vary by more than the overhead. Median and range over every invocation of
+    ``repeats`` served episodes; the server's start-up (interpreter, imports, the episode
+    to its first invocation) apart."""
+    import asyncio
+    import statistics
+
+    from mcp import Client
+    from mcp.client.stdio import StdioServerParameters
+
+    server = StdioServerParameters(command=sys.executable, args=[
+        "-m", "scenarios.cli", "mcp", "--scenario", EPISODE[0], "--seed", str(EPISODE[1]), "--config", "scripted",
+        "--horizon-h", str(MCP_EPISODE_H)], env={v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                                                   "MKL_NUM_THREADS")})  # one BLAS thread
+
+    async def served() -> tuple[float, list[float]]:
+        t0 = time.perf_counter()
+        async with Client(server) as client:
+            up = time.perf_counter() - t0
+            per: list[float] = []
+
+            async def timed(name: str, **arguments) -> tuple[dict, float]:
+                t = time.perf_counter()
+                result = await client.call_tool(name, arguments)
+                return json.loads(result.content[0].text), time.perf_counter() - t
+
+            while not (status := await timed("status"))[0]["finished"]:
+                _summary, t_summary = await timed("summary")
+                await timed("propose", action={"kind": "none"}, diagnosis="none")
+                per.append(2 * status[1] + t_summary)
+        return up, per
+
+    ups, per = [], []
+    for _ in range(repeats):
+        up, calls = asyncio.run(served())
+        ups.append(up)
+        per += calls
+    return {"mcp_overhead_per_invocation_ms": round(1e3 * statistics.median(per), 2),
+            "mcp_overhead_per_invocation_ms_min": round(1e3 * min(per), 2),
+            "mcp_overhead_per_invocation_ms_max": round(1e3 * max(per), 2),
+            "mcp_invocations": len(per), "mcp_server_startup_s": round(statistics.median(ups), 2),
+            "mcp_server_startup_s_min": round(min(ups), 2), "mcp_server_startup_s_max": round(max(ups), 2)}
+
+
 _FIRST_SCAN = """
 import time
 t0 = time.perf_counter()
@@ -219,6 +273,13 @@ def _rows(r: dict) -> list[Row]:
         rows.append(Row("the same labels one proposal at a time (each with its holding run)",
                         r["labels_per_s_one_by_one"], "proposals/s", "-", None, hps(6.0 * 16, r["label_8x6h_one_by_one_s"])))
 
+    if "mcp_overhead_per_invocation_ms" in r:
+        rows.append(Row(f"MCP path per invocation over stdio (status + summary + propose's transport), the "
+                        f"client's time excluded; range {r['mcp_overhead_per_invocation_ms_min']}-"
+                        f"{r['mcp_overhead_per_invocation_ms_max']} ms",
+                        r["mcp_overhead_per_invocation_ms"], "ms", "-", None))
+        rows.append(Row(f"MCP server start-up to the first invocation; range {r['mcp_server_startup_s_min']}-"
+                        f"{r['mcp_server_startup_s_max']} s", r["mcp_server_startup_s"], "s", "-", None))
     if "jacobian_compile_s" in r:
         rows.append(Row("sensitivity Jacobians compiled on an empty cache", r["jacobian_compile_s"], "s",
                         "<= 90 s, <= 1.5 GB", r["jacobian_compile_s"] <= 90 and r["jacobian_compile_peak_gb"] <= 1.5))
@@ -245,6 +306,7 @@ def run_all(hours: float = 2.0, repeats: int = 1, compile_fresh: bool = False,
              summary_ms=asm.summary_ms)
     r.update(episode_times(repeats))
     r.update(labelling_times())
+    r.update(mcp_overhead_times())
     r["startup_s"] = round(startup_s(), 3)
     r["simulate_open_loop_2h_wall_s"] = simulate_wall_s(2.0, "open")
     r["simulate_closed_loop_48h_wall_s"] = simulate_wall_s(48.0, "reference")
