@@ -45,3 +45,16 @@ def test_the_example_is_a_script_that_stands_alone():
     proc = subprocess.run([sys.executable, "-c", f"import runpy; runpy.run_path({str(EXAMPLE)!r})"], cwd=ROOT,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and proc.stdout == "", proc.stderr
+
+
+def test_the_mcp_client_example_runs_as_a_script():
+    """docs/examples/mcp_client.py: the SDK's client drives an episode served by `tep-asm
+    mcp` over stdio, as docs/plugging-in.md shows; the server writes the episode's line."""
+    script = ROOT / "docs" / "examples" / "mcp_client.py"
+    proc = subprocess.run([sys.executable, str(script), "A1", "1", "2.5"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout.strip().splitlines()[-1]
+    assert out.startswith("A1: tripped False, 1 invocations") and "episode written to" in out
+    episode = Path(out.rsplit(" ", 1)[-1])
+    assert (episode / "episodes.jsonl").read_text().count("\n") == 1

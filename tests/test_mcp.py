@@ -167,8 +167,3 @@ def test_a_non_empty_out_is_refused_and_left_alone(tmp_path, capsys):
     (tmp_path / "keep.txt").write_text("mine")
     assert main(["mcp", "--scenario", "S1", "--out", str(tmp_path)]) == 2
     assert "not empty" in capsys.readouterr().err and [p.name for p in tmp_path.iterdir()] == ["keep.txt"]
-
-
-def test_the_example_client_runs(tmp_path):
-    status = asyncio.run(example.drive(example.server_for("A1", 1, 2.5, str(tmp_path / "ep"))))
-    assert status["finished"] and (tmp_path / "ep" / EPISODE_LINE).is_file()
