@@ -11,26 +11,30 @@ Layout of a campaign directory:
 
 A run killed at any point (SIGKILL included) resumes with ``resume=True``: episodes
 with a file are kept, the others are run, none is lost or duplicated. Runs on any
-``concurrent.futures.Executor`` (a process pool by default; for a dask.distributed
-cluster pass ``client.get_executor()``).
+``concurrent.futures.Executor``: a process pool by default, a dask.distributed cluster
+with ``scheduler`` (an address, or ``local:N`` for a LocalCluster of N processes).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
+import re
 import signal
 import subprocess
 import sys
 import threading
 import time
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import CancelledError, Executor, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict
+from contextlib import ExitStack, contextmanager
+from dataclasses import asdict, replace
 from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import NamedTuple
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 from threadpoolctl import threadpool_limits
@@ -234,11 +238,14 @@ def preflight(cfg: Config, opts: ModelOptions) -> dict[str, str]:
 
 def run_campaign(cfg: Config | str, out: Path, suite_path: Path = BENCHMARK, workers: int = 2,
                  resume: bool = False, unfrozen: bool = False, executor: Executor | None = None,
-                 progress_stream=None, model: ModelOptions | None = None) -> CampaignSummary:
+                 progress_stream=None, model: ModelOptions | None = None,
+                 scheduler: str | None = None) -> CampaignSummary:
     """Run (or resume) a campaign; returns its summary. ``cfg`` is a row of the
     configuration table or its name; for a model configuration ``model`` says how
     responses are obtained (its key, cache and mode are checked before anything is
-    written). Only a model campaign computes anything of the prompt."""
+    written). Only a model campaign computes anything of the prompt. ``scheduler`` runs
+    it on a dask cluster (``workers`` is then unused): an address is connected to, and
+    ``local:N`` started, before anything is written."""
     cfg = cfg if isinstance(cfg, Config) else config(cfg)
     progress_stream = progress_stream or sys.stderr  # looked up now: a caller may have replaced it
     suite = load_suite(suite_path)
@@ -252,6 +259,11 @@ def run_campaign(cfg: Config | str, out: Path, suite_path: Path = BENCHMARK, wor
         model = None
     if workers < 1:
         raise CampaignError(f"--workers must be at least 1, not {workers}")
+    if scheduler is not None and executor is not None:
+        raise CampaignError("give a scheduler or an executor, not both")
+    n_local = None if scheduler is None else _local_workers(scheduler)
+    if scheduler is not None and model is not None and model.cache_dir:
+        model = replace(model, cache_dir=str(Path(model.cache_dir).absolute()))  # a worker's cwd is its own
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise CampaignError(f"--out {out} exists and is not a directory")
@@ -263,23 +275,105 @@ def run_campaign(cfg: Config | str, out: Path, suite_path: Path = BENCHMARK, wor
         **hashes, model=model_record, cache_mode=None if model is None else model.mode,
         replicate=None if model is None else model.replicate,
     )
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
+    with ExitStack() as stack:
+        lost = NO_LOSS
+        if scheduler is not None:  # connected (or started) before --out is created: a bad address writes nothing
+            executor, lost = stack.enter_context(dask_executor(scheduler, n_local))
+        created = not out.exists()
+        out.mkdir(parents=True, exist_ok=True)
+        try:
+            with DirectoryLock(out, "campaign") as lock:
+                if lock.took_over:
+                    progress_stream.write(f"{out}: taking over the lock its last holder left ({lock.took_over})\n")
+                return _run_locked(cfg, suite, manifest, out, workers, resume, executor, progress_stream, model, lost)
+        except CampaignError:
+            if created and not any(out.iterdir()):
+                out.rmdir()  # a refused new campaign leaves nothing behind
+            raise
+
+
+CONNECT_TIMEOUT_S = 10  # how long a --scheduler address has to answer
+LOCAL = "local:"
+
+
+class ClusterLoss(NamedTuple):
+    """The exceptions by which a dask cluster says it lost a campaign's work (none for a
+    process pool, whose BrokenProcessPool is caught on its own)."""
+
+    killed: tuple[type[BaseException], ...] = ()  # an episode's workers died on every try
+    disconnected: tuple[type[BaseException], ...] = ()  # the scheduler is gone
+
+
+NO_LOSS = ClusterLoss()
+
+
+def _local_workers(scheduler: str) -> int | None:
+    """N of ``local:N``, refused unless a positive integer; None for an address."""
+    if not scheduler.startswith(LOCAL):
+        return None
+    n = scheduler[len(LOCAL):]
+    if not re.fullmatch(r"[0-9]+", n) or int(n) < 1:
+        raise CampaignError(f"--scheduler {scheduler}: local:N needs N, the number of worker processes, "
+                            "as a positive integer")
+    return int(n)
+
+
+@contextmanager
+def dask_executor(scheduler: str, n_local: int | None = None
+                  ) -> Iterator[tuple[Executor, ClusterLoss]]:
+    """A ``concurrent.futures`` executor on a dask cluster, and the exceptions that mean
+    the cluster lost the campaign's work; closed (and a local cluster stopped) on exit.
+    One task per worker process (threads_per_worker=1), as a process pool runs them.
+    ``distributed`` is imported here only: a campaign without a scheduler never needs it."""
     try:
-        with DirectoryLock(out, "campaign") as lock:
-            if lock.took_over:
-                progress_stream.write(f"{out}: taking over the lock its last holder left ({lock.took_over})\n")
-            return _run_locked(cfg, suite, manifest, out, workers, resume, executor, progress_stream, model)
-    except CampaignError:
-        if created and not any(out.iterdir()):
-            out.rmdir()  # a refused new campaign leaves nothing behind
-        raise
+        from distributed import Client, KilledWorker, LocalCluster
+        from distributed.comm import CommClosedError
+    except ImportError:
+        raise CampaignError(f"--scheduler {scheduler}: needs the distributed extra "
+                            "(pip install -e \".[distributed]\")") from None
+    with ExitStack() as stack:
+        if n_local is not None:
+            cluster = stack.enter_context(LocalCluster(n_workers=n_local, threads_per_worker=1, processes=True,
+                                                       dashboard_address=None))
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
+            except OSError:  # refused, unresolvable or timed out: dask's message says only the last
+                raise CampaignError(f"--scheduler {scheduler}: no dask scheduler answered there within "
+                                    f"{CONNECT_TIMEOUT_S} s") from None
+            except (ValueError, TypeError) as exc:
+                why = (str(exc).splitlines() or [type(exc).__name__])[0]
+                raise CampaignError(f"--scheduler {scheduler}: not a dask scheduler address ({why}); give "
+                                    "tcp://HOST:PORT or local:N") from None
+            stack.callback(_close_quietly, client)
+        executor = client.get_executor(pure=False)  # each submission a task of its own, never a cached one
+        stack.callback(executor.shutdown, wait=False)  # cancels what is queued (a running task runs to its end)
+        # a lost scheduler cancels the client's futures (CancelledError) or closes its comm
+        yield executor, ClusterLoss(killed=(KilledWorker,), disconnected=(CommClosedError, CancelledError))
+
+
+def _close_quietly(client) -> None:
+    """Close a dask client without dask's own log: after a lost scheduler, the close
+    cancels the client's reconnection, which logs a traceback that repeats the one line
+    the campaign already said."""
+    loggers = [logging.getLogger(name) for name in ("distributed", "distributed.client")]
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.CRITICAL + 1)
+    try:
+        client.close()
+    finally:
+        for logger, level in zip(loggers, levels):
+            logger.setLevel(level)
 
 
 def _run_locked(cfg: Config, suite: Suite, manifest: CampaignManifest, out: Path, workers: int, resume: bool,
-                executor: Executor | None, progress_stream, model: ModelOptions | None) -> CampaignSummary:
+                executor: Executor | None, progress_stream, model: ModelOptions | None,
+                lost: ClusterLoss = NO_LOSS) -> CampaignSummary:
     """The campaign under its directory's lock: the manifest read and written, stale
-    temporaries removed, the missing episodes run, the summary written."""
+    temporaries removed, the missing episodes run, the summary written. ``lost``: the
+    exceptions by which ``executor`` (a dask cluster's) says it lost the work."""
     label = cfg.label
     if (out / "manifest.json").exists():
         try:
@@ -328,10 +422,17 @@ def _run_locked(cfg: Config, suite: Suite, manifest: CampaignManifest, out: Path
         own = executor is None
         ex = executor or worker_pool(workers)
         try:
-            run_episodes(suite, jobs, ex, keep, trajectories=out / "trajectories", model=model)
+            # absolute: a dask worker's working directory need not be the client's
+            run_episodes(suite, jobs, ex, keep, trajectories=(out / "trajectories").absolute(), model=model)
         except BrokenProcessPool:
             raise CampaignError(f"a worker of the campaign in {out} died (killed, or out of memory); the episodes it "
                                 "finished are kept: --resume continues") from None
+        except lost.killed:
+            raise CampaignError(f"the campaign in {out} stopped: an episode's dask workers died on every try (killed, "
+                                "or out of memory); the episodes it finished are kept: --resume continues") from None
+        except lost.disconnected:
+            raise CampaignError(f"the campaign in {out} stopped: the connection to the dask scheduler was lost; the "
+                                "episodes it finished are kept: --resume continues") from None
         finally:
             if own:
                 ex.shutdown(cancel_futures=True)

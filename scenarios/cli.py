@@ -28,6 +28,7 @@ MAX_WHATIF_H = 48.0  # the longest what-if or validator horizon: an episode
 RECHECK_FLOORS = "25,50,100"  # study validator's floors, kPa
 COUNTERFACTUAL_FLOORS = "25,50,75,100"  # study validator --counterfactual's
 STUDY_WORKERS = 2
+CAMPAIGN_WORKERS = 2  # campaign's process pool without --workers
 
 from scenarios.configs import BASELINE_CONFIG, BUILT_IN, REFERENCE_CONFIG, ModelOptions, Supervision, config
 from scenarios.episode import simulator_for
@@ -77,9 +78,12 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     is_model = cfg.supervision is Supervision.MODEL
     if not is_model and (args.cache is not None or args.replicate):
         raise plant_cli.BadInput(f"--cache and --replicate apply to model configurations, not {cfg.name}")
+    if args.scheduler is not None and args.workers is not None:
+        raise plant_cli.BadInput("argument --workers: not with --scheduler (the cluster's workers run the episodes)")
     model = ModelOptions(cache_dir=args.cache, mode=args.mode, replicate=args.replicate) if is_model else None
-    summary = run_campaign(cfg, Path(args.out), Path(args.suite), workers=args.workers, resume=args.resume,
-                           unfrozen=args.unfrozen, model=model)
+    workers = CAMPAIGN_WORKERS if args.workers is None else args.workers
+    summary = run_campaign(cfg, Path(args.out), Path(args.suite), workers=workers, resume=args.resume,
+                           unfrozen=args.unfrozen, model=model, scheduler=args.scheduler)
     print(summary.model_dump_json() if args.json else (Path(args.out) / "table.md").read_text())
     return 0
 
@@ -383,7 +387,11 @@ def build_parser() -> argparse.ArgumentParser:
                       help="record: cached or live, live responses stored; replay: cache only, no network; off")
     camp.add_argument("--replicate", type=int, default=0, help="replicate index in the cache key (never sent)")
     camp.add_argument("--out", required=True, help="campaign directory")
-    camp.add_argument("--workers", type=int, default=2)
+    camp.add_argument("--workers", type=int, default=None,
+                      help=f"worker processes of the local pool (default: {CAMPAIGN_WORKERS}; not with --scheduler)")
+    camp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                      help="run on a dask cluster: a scheduler's address (tcp://HOST:8786), or local:N for a cluster "
+                           "of N processes started for this campaign (the distributed extra)")
     camp.add_argument("--resume", action="store_true", help="continue a campaign in --out")
     camp.add_argument("--suite", default=str(BENCHMARK))
     camp.add_argument("--unfrozen", action="store_true", help="run a suite that differs from the frozen manifest")
