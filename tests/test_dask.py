@@ -5,6 +5,8 @@ import io
 import logging
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -55,8 +57,17 @@ def test_local_cluster_campaign_is_byte_identical_to_the_process_pool(tmp_path, 
         assert (dask_out / name).read_bytes() == (pool / name).read_bytes(), name
 
 
+@pytest.fixture(scope="module")
+def pool_48h(tmp_path_factory) -> Path:
+    """The 48-h mini suite's campaign on the process pool, run once for both kill cases."""
+    tmp = tmp_path_factory.mktemp("pool48")
+    suite = mini_suite(tmp / "suite.json", horizon_h=48.0)
+    run_campaign("reference", tmp / "pool", suite, workers=2, unfrozen=True, progress_stream=io.StringIO())
+    return tmp / "pool"
+
+
 @pytest.mark.parametrize("allowed_failures", [3, 0], ids=["rescheduled", "killed-worker"])
-def test_a_worker_killed_mid_campaign_loses_and_duplicates_nothing(tmp_path, allowed_failures):
+def test_a_worker_killed_mid_campaign_loses_and_duplicates_nothing(tmp_path, allowed_failures, pool_48h):
     """One worker SIGKILLed while it runs an episode. With dask's default retries the
     episode is rescheduled and the campaign finishes; with none it stops on KilledWorker
     with one line. Either way --resume ends where an uninterrupted process-pool run does."""
@@ -82,9 +93,17 @@ def test_a_worker_killed_mid_campaign_loses_and_duplicates_nothing(tmp_path, all
         deadline = time.time() + 120
         while time.time() < deadline and not list((out / "episodes").glob("*.json")):
             time.sleep(0.05)  # wait for the first episode to land, then kill a busy worker
-        busy = [w for w, keys in client.processing().items() if keys and w in pids]
-        assert busy, "no worker was running an episode"
-        os.kill(pids[busy[0]], signal.SIGKILL)
+
+        def running_for(dask_worker) -> float:  # nested: pickled by value, not imported by the worker
+            """How long the worker's running episode has run, s (inf: none)."""
+            tasks = dask_worker.state.tasks
+            return min((time.time() - tasks[k].start_time for k in list(dask_worker.active_threads.values())
+                        if k in tasks and tasks[k].start_time), default=float("inf"))
+
+        ages = {w: age for w, age in client.run(running_for).items() if age != float("inf")}
+        assert ages, "no worker was running an episode"
+        youngest = min(ages, key=ages.get)  # the one furthest from its episode's end: the kill lands mid-episode
+        os.kill(pids[youngest], signal.SIGKILL)
         before = _episodes(out)
         thread.join(timeout=180)
         assert not thread.is_alive()
@@ -101,10 +120,8 @@ def test_a_worker_killed_mid_campaign_loses_and_duplicates_nothing(tmp_path, all
     assert sorted((e.scenario, e.seed) for e in eps) == KEYS  # each exactly once
     after = _episodes(out)
     assert {k: after[k] for k in before} == before  # the episodes done before the kill, unchanged
-    pool = tmp_path / "pool"
-    run_campaign("reference", pool, suite, workers=2, unfrozen=True, progress_stream=io.StringIO())
-    assert (out / "episodes.jsonl").read_bytes() == (pool / "episodes.jsonl").read_bytes()
-    assert after == _episodes(pool)
+    assert (out / "episodes.jsonl").read_bytes() == (pool_48h / "episodes.jsonl").read_bytes()
+    assert after == _episodes(pool_48h)
 
 
 def test_an_unreachable_scheduler_is_one_line(tmp_path, capsys, monkeypatch):
@@ -137,3 +154,14 @@ def test_workers_and_scheduler_together_are_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "--workers" in err and "--scheduler" in err
     assert not out.exists()
+
+
+def test_a_campaign_without_a_scheduler_never_imports_distributed(tmp_path):
+    """The pool's campaign runs where the distributed extra is not installed."""
+    suite = mini_suite(tmp_path / "suite.json")
+    code = ("import sys; from scenarios.cli import main; "
+            f"code = main(['campaign', '--config', 'reference', '--out', {str(tmp_path / 'run')!r}, '--suite', "
+            f"{str(suite)!r}, '--unfrozen', '--workers', '1']); "
+            "print(code, 'distributed' in sys.modules, 'dask' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split()[-3:] == ["0", "False", "False"], out.stdout
