@@ -113,7 +113,11 @@ def _library(function: ca.Function, cc: str, flags: tuple[str, ...]) -> Path | N
         target = cache_dir() / f"{function.name()}_{key}.so"
         if not _verified(target):
             target.parent.mkdir(parents=True, exist_ok=True)
-            partial = target.with_suffix(f".{os.getpid()}.tmp")
+            # a name no other process on any host sharing the cache can take (a pid alone
+            # repeats across hosts)
+            fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+            os.close(fd)
+            partial = Path(name)
             proc = subprocess.run(
                 [cc, *flags, str(Path(tmp, c_name)), "-o", str(partial), "-lm"],
                 capture_output=True, text=True, check=False,
