@@ -167,3 +167,15 @@ def test_a_non_empty_out_is_refused_and_left_alone(tmp_path, capsys):
     (tmp_path / "keep.txt").write_text("mine")
     assert main(["mcp", "--scenario", "S1", "--out", str(tmp_path)]) == 2
     assert "not empty" in capsys.readouterr().err and [p.name for p in tmp_path.iterdir()] == ["keep.txt"]
+
+
+def test_a_client_that_leaves_early_leaves_nothing(tmp_path):
+    out = tmp_path / "episode"
+
+    async def leave() -> dict:
+        async with Client(example.server_for("S1", 1, 6.0, str(out), config="scripted-oracle")) as client:
+            return json.loads((await client.call_tool("status", {})).content[0].text)
+
+    status = asyncio.run(leave())
+    assert not status["finished"] and status["invocation"] == 1
+    assert not out.exists() or not any(out.iterdir())
