@@ -114,6 +114,10 @@ class BoxField:
     high: float
     labels: tuple[str, ...] = ()  # vector entries, in order; empty: shape (1,)
 
+    def __post_init__(self) -> None:
+        if not self.low <= 0.0 <= self.high:  # an absent value is 0: it must be inside the box
+            raise ValueError(f"observation field {self.name}: [{self.low}, {self.high}] does not hold 0")
+
     @property
     def size(self) -> int:
         return len(self.labels) or 1
@@ -147,8 +151,8 @@ def _value_key(name: str) -> str:
 
 def _box_fields() -> tuple[BoxField, ...]:
     """Every float field, with bounds: measured values within their instrument range
-    widened by a span on each side, margins within three spans, set-points within their
-    validated range (what the interface admits)."""
+    widened by a span on each side, margins within three spans, set-points from 0 (an
+    absent value) to the top of their validated range. Every box holds 0."""
     out = [BoxField("time_h", 0.0, MAX_HORIZON_H)]
     for n in CONSTRAINED:
         t, u = tags.XMEAS[n], _suffix(tags.XMEAS[n].unit)
@@ -157,11 +161,11 @@ def _box_fields() -> tuple[BoxField, ...]:
                 BoxField(f"{n}_time_to_limit_h", -TIME_TO_LIMIT_CAP_H, TIME_TO_LIMIT_CAP_H)]
     out.append(BoxField("alarm_age_h", 0.0, MAX_HORIZON_H, ALARM_NAMES))
     rate, grade = tags.SETPOINTS["production_rate"], tags.SETPOINTS["pct_g"]
-    out += [BoxField("production_rate_commanded_m3_h", rate.range_low, rate.range_high),
+    out += [BoxField("production_rate_commanded_m3_h", 0.0, rate.range_high),
             BoxField("production_rate_delivered_m3_h", *_xmeas_bounds("stripper_underflow")),
-            BoxField("pct_g_commanded_mol_pct", grade.range_low, grade.range_high),
+            BoxField("pct_g_commanded_mol_pct", 0.0, grade.range_high),
             BoxField("pct_g_delivered_mol_pct", *_xmeas_bounds("product_g"))]
-    out += [BoxField(f"setpoint_{t.name}_{_suffix(t.unit)}", t.range_low, t.range_high) for t in tags.SETPOINTS]
+    out += [BoxField(f"setpoint_{t.name}_{_suffix(t.unit)}", 0.0, t.range_high) for t in tags.SETPOINTS]
     out.append(BoxField("held_time_to_trip_h", 0.0, MAX_HORIZON_H))
     for m in HELD_MARGIN_NAMES:
         unit = _suffix(tags.TRUE_OUTPUTS[HARD_MARGINS[m][0]].unit)
