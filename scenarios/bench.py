@@ -2,7 +2,8 @@
 
 Each layer times itself (``tep_casadi.bench``, ``estimation.bench``, ``asm.bench``); this
 module adds what only the benchmark can run - a 48-h scripted episode with the
-EKF-started shadow against the same episode under the reference controller alone, the
+EKF-started shadow against the same episode under the reference controller alone, one
+Gymnasium step (``gym_step_times``, when the gymnasium extra is installed), the
 start-up a command and a campaign worker pay (in a fresh interpreter), a 48-h closed loop
 through ``tep-asm simulate`` - and, when asked, the fresh-machine compile of the
 sensitivity Jacobians and a report over two campaigns. Figures are best of a few
@@ -13,6 +14,7 @@ second where a figure simulates time.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import resource
@@ -109,6 +111,39 @@ def labelling_times(repeats: int = 3) -> dict[str, float]:
     n = len(actions)
     return {"label_8x6h_batched_s": round(batched, 3), "label_8x6h_one_by_one_s": round(alone, 3),
             "labels_per_s_batched": round(n / batched, 2), "labels_per_s_one_by_one": round(n / alone, 2)}
+
+
+GYM_HORIZON_H = 8.0  # S1 seed 1 held trips at 5.65 h: five steps of 0.25-2 h, the trip's included
+
+
+def gym_step_times(repeats: int = 3) -> dict[str, float]:
+    """One Gymnasium step (``scenarios.gym_env``: the agent's proposal judged, the
+    episode run to the next invocation and its summary read) over the issue's episode
+    held, ``repeats`` times, one BLAS thread: median, fastest and slowest step, and the
+    simulated hours a step covers on average (the invocation intervals vary)."""
+    import numpy as np
+
+    from scenarios.gym_env import DIAGNOSES, SETPOINT_NAMES, SupervisoryEnv
+
+    hold = {"kind": 0, "setpoint": 0, "move_fraction": np.zeros(len(SETPOINT_NAMES), np.float32), "component": 0,
+            "procedure": 0, "diagnosis": DIAGNOSES.index("none")}
+    env = SupervisoryEnv(BENCHMARK, EPISODE[0], "scripted", GYM_HORIZON_H, EPISODE[1])
+    times: list[float] = []
+    hours: list[float] = []
+    with threadpool_limits(limits=1):
+        env.reset(seed=EPISODE[1])  # load the compiled code
+        for _ in range(repeats):
+            _obs, info = env.reset(seed=EPISODE[1])
+            done = False
+            while not done:
+                t0, start_h = time.perf_counter(), info["time_h"]
+                _obs, _r, terminated, truncated, info = env.step(hold)
+                times.append(time.perf_counter() - t0)
+                hours.append(info["time_h"] - start_h)
+                done = terminated or truncated
+    return {"gym_step_s_median": round(float(np.median(times)), 4), "gym_step_s_min": round(min(times), 4),
+            "gym_step_s_max": round(max(times), 4), "gym_steps": float(len(times)),
+            "gym_step_simulated_h_mean": round(float(np.mean(hours)), 3)}
 
 
 _FIRST_SCAN = """
@@ -219,6 +254,13 @@ def _rows(r: dict) -> list[Row]:
         rows.append(Row("the same labels one proposal at a time (each with its holding run)",
                         r["labels_per_s_one_by_one"], "proposals/s", "-", None, hps(6.0 * 16, r["label_8x6h_one_by_one_s"])))
 
+    if "gym_step_s_median" in r:
+        rows.append(Row("one Gymnasium step (S1 seed 1 held: a proposal judged, the plant run to the next "
+                        "invocation), median", r["gym_step_s_median"], "s", "-", None,
+                        hps(r["gym_step_simulated_h_mean"], r["gym_step_s_median"])))
+        rows.append(Row("the same, fastest step", r["gym_step_s_min"], "s", "-", None))
+        rows.append(Row("the same, slowest step", r["gym_step_s_max"], "s", "-", None))
+
     if "jacobian_compile_s" in r:
         rows.append(Row("sensitivity Jacobians compiled on an empty cache", r["jacobian_compile_s"], "s",
                         "<= 90 s, <= 1.5 GB", r["jacobian_compile_s"] <= 90 and r["jacobian_compile_peak_gb"] <= 1.5))
@@ -245,6 +287,8 @@ def run_all(hours: float = 2.0, repeats: int = 1, compile_fresh: bool = False,
              summary_ms=asm.summary_ms)
     r.update(episode_times(repeats))
     r.update(labelling_times())
+    if importlib.util.find_spec("gymnasium") is not None:  # the gymnasium extra
+        r.update(gym_step_times())
     r["startup_s"] = round(startup_s(), 3)
     r["simulate_open_loop_2h_wall_s"] = simulate_wall_s(2.0, "open")
     r["simulate_closed_loop_48h_wall_s"] = simulate_wall_s(48.0, "reference")
