@@ -17,14 +17,15 @@ tier may be dropped to fit the token budget and a field may be None (not finite)
 (``MultiBinary`` of the same length) that is 1 exactly where ``f`` holds a value from the
 document, and ``f`` is 0 wherever it is 0. Flags and counts of a dropped tier are 0, and
 ``tiers_present`` (``MultiBinary(7)``, ``asm.summary.Tier`` order) says which tiers the
-document carried. Finite values are clipped into their ``Box`` (bounds wide enough that
-clipping is rare: see ``_value_bounds``), so no NaN or infinity ever enters.
+document carried. Every box holds 0; finite values are clipped into their box (bounds
+wide enough that clipping is rare: ``_box_fields``), so no NaN or infinity ever enters.
 
 Action (``action_space``, a ``spaces.Dict``): ``kind`` ``Discrete(5)`` over ``KINDS``
 (none, setpoint, activate, procedure, shutdown); ``setpoint`` ``Discrete(9)`` over
 ``SETPOINT_NAMES`` (``tags.SETPOINTS`` order); ``move_fraction`` ``Box(-1, 1, (9,))``,
 the move as a fraction of each set-point's per-move limit (``asm.interface.MAX_MOVE``),
-only the chosen set-point's entry read: target = commanded + move_fraction x MAX_MOVE,
+only the chosen set-point's entry read: target = commanded + move_fraction x MAX_MOVE
+(commanded: the layer's own set-point, exact; the summary shows it to four digits),
 clipped to the validated range, so every sampled move passes the range and move-size
 checks (cooldown, budget and the shadow may still reject it); ``component``
 ``Discrete(2)`` over ``COMPONENTS``; ``procedure`` ``Discrete(4)`` over ``PROCEDURES``;
