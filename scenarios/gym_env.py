@@ -54,6 +54,7 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
 
 from asm.alarms import ALARMS
 from asm.interface import MAX_MOVE, Diagnosis
@@ -73,7 +74,7 @@ from scenarios.configs import config as config_named
 from scenarios.configs import configurations
 from scenarios.episode import OFF_SPEC_MOL_PCT, OPERATING_LIMITS, EpisodeResult, EpisodeSession, invocation_log
 from scenarios.episode import save_trajectory
-from scenarios.model import MAX_HORIZON_H, MAX_SEED, Scenario, Suite, load_suite
+from scenarios.model import MAX_HORIZON_H, MAX_SEED, CampaignError, Scenario, Suite, load_suite
 
 ENV_ID = "tep_asm/Supervisory-v0"
 
@@ -519,8 +520,11 @@ class SupervisoryEnv(gymnasium.Env):
                  reward_weights: RewardWeights = RewardWeights(), render_mode: str | None = None) -> None:
         if render_mode is not None:
             raise ValueError(f"render mode {render_mode!r}: this environment renders nothing")
-        self.suite: Suite = load_suite(Path(suite))
-        self.config = config_named(config)
+        try:  # the constructor's refusals are all ValueError, each one line
+            self.suite: Suite = load_suite(Path(suite))
+            self.config = config_named(config)
+        except CampaignError as exc:
+            raise ValueError(str(exc)) from None
         if not self.config.supervised:
             supervised = ", ".join(name for name, c in configurations().items() if c.supervised)
             raise ValueError(f"config {config!r} has no supervisor for the agent to replace (one of {supervised})")
@@ -534,7 +538,7 @@ class SupervisoryEnv(gymnasium.Env):
         self.observation_space = observation_space()
         self.action_space = action_space()
         self.render_mode = None
-        self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(self._first_seed)
+        self._np_random, self._np_random_seed = seeding.np_random(self._first_seed)
         self._session: EpisodeSession | None = None
         self._last_obs: dict | None = None
         self._result: EpisodeResult | None = None
@@ -559,9 +563,9 @@ class SupervisoryEnv(gymnasium.Env):
             raise ValueError(f"reset options {unknown}: the only option is 'scenario'")
         if seed is not None:
             self._check_seed(seed)
-        super().reset(seed=seed)
-        if options and "scenario" in options:
-            self._scenario = self._pick(options["scenario"])
+        scenario = self._pick(options["scenario"]) if options and "scenario" in options else self._scenario
+        super().reset(seed=seed)  # checked first: a refused reset changes nothing
+        self._scenario = scenario
         if seed is not None:
             noise = int(seed)
         elif self._first_seed is not None:

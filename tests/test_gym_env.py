@@ -74,6 +74,15 @@ def test_constructor_arguments_are_checked_in_one_line():
         make(seed=0)
     with pytest.raises(ValueError, match="horizon_h"):
         make(horizon_h=-1.0)
+    with pytest.raises(ValueError, match="unknown config 'nobody'"):
+        make(config="nobody")
+    env = make(scenario="A1")
+    with pytest.raises(ValueError, match="no scenario 'Z9'"):
+        env.reset(options={"scenario": "Z9"})
+    with pytest.raises(ValueError, match="the only option"):
+        env.reset(options={"fault": 1})
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(hold())
 
 
 def _rollout(env: gymnasium.Env, seed: int, action_seed: int, options: dict | None = None):
@@ -200,7 +209,7 @@ def test_the_step_result_matches_the_same_policy_in_process():
 def test_the_observation_and_info_never_name_the_scenario():
     seen = []
     for path, scenario in ((BENCHMARK, "S1"), (BENCHMARK_V2, "M1")):
-        env = make(suite=path, scenario=scenario, horizon_h=4.0)
+        env = make(suite=path, scenario=scenario, horizon_h=6.0)
         env.action_space.seed(4)
         obs, info = env.reset(seed=2)
         records = [(obs, info)]
@@ -213,7 +222,7 @@ def test_the_observation_and_info_never_name_the_scenario():
             obs, r, terminated, truncated, info = env.step(a)
             records.append((obs, r, info))
             done = terminated or truncated
-        assert not set(gym_env.GROUND_TRUTH_FIELDS) & set(info["endpoints"])
+        assert len(records) >= 3 and not set(gym_env.GROUND_TRUTH_FIELDS) & set(info["endpoints"])
         seen.append(json.dumps(records, default=lambda v: v.tolist()))
     text = "\n".join(seen)
     suites = (load_suite(BENCHMARK), load_suite(BENCHMARK_V2))
