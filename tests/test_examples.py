@@ -58,3 +58,15 @@ def test_the_mcp_client_example_runs_as_a_script():
     assert out.startswith("A1: tripped False, 1 invocations") and "episode written to" in out
     episode = Path(out.rsplit(" ", 1)[-1])
     assert (episode / "episodes.jsonl").read_text().count("\n") == 1
+
+
+def test_the_gym_agent_example_runs_as_a_script():
+    """docs/examples/gym_agent.py: two agents over A1 and S1 through gymnasium.make; the
+    rule agent keeps both in constraint, as my_supervisor.py's rule does in process."""
+    script = ROOT / "docs" / "examples" / "gym_agent.py"
+    proc = subprocess.run([sys.executable, str(script), "6"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert [line.split(":")[0] for line in lines] == ["A1 protect-on-alarm", "A1 random", "S1 protect-on-alarm",
+                                                      "S1 random"]
+    assert all("in constraint True" in line for line in lines if "protect-on-alarm" in line)
