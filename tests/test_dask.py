@@ -2,6 +2,7 @@
 pool, a killed worker that loses and duplicates nothing, one line for a bad scheduler."""
 
 import io
+import json
 import logging
 import os
 import signal
@@ -165,3 +166,45 @@ def test_a_campaign_without_a_scheduler_never_imports_distributed(tmp_path):
             "print(code, 'distributed' in sys.modules, 'dask' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split()[-3:] == ["0", "False", "False"], out.stdout
+
+
+def test_a_lost_scheduler_is_one_line_and_resume_completes(tmp_path):
+    """A real `dask scheduler` and `dask worker` (dask's own commands, as in the cluster
+    recipe); the scheduler is SIGKILLed mid-campaign: the campaign stops with one line,
+    keeps what it finished, and --resume on a local cluster completes it."""
+    suite = mini_suite(tmp_path / "suite.json", horizon_h=48.0)
+    out, sched_file = tmp_path / "dask", tmp_path / "scheduler.json"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "start_new_session": True}
+    scheduler = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--port", "0",
+                                  "--no-dashboard", "--scheduler-file", str(sched_file)], **quiet)
+    worker = None
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and not sched_file.exists():
+            time.sleep(0.1)
+        time.sleep(0.5)  # the file is written whole by the scheduler, but give it its moment
+        address = json.loads(sched_file.read_text())["address"]
+        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", "1",
+                                   "--nthreads", "1", "--no-dashboard"], **quiet)
+        proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "campaign", "--config", "reference", "--out",
+                                 str(out), "--suite", str(suite), "--unfrozen", "--scheduler", address],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 180
+        while time.time() < deadline and not list((out / "episodes").glob("*.json")):
+            time.sleep(0.05)
+        before = _episodes(out)
+        os.killpg(scheduler.pid, signal.SIGKILL)
+        _, err = proc.communicate(timeout=180)
+    finally:
+        for p in (scheduler, worker):
+            if p is not None and p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+    assert proc.returncode == 2, err
+    lines = [line for line in err.strip().splitlines() if not line.startswith("[")]  # less the progress lines
+    assert len(lines) == 1 and "scheduler was lost" in lines[0] and "--resume continues" in lines[0], err
+    assert 1 <= len(before) < 4
+    run_campaign("reference", out, suite, unfrozen=True, resume=True, scheduler="local:2",
+                 progress_stream=io.StringIO())
+    _, eps = load_campaign(out)
+    assert sorted((e.scenario, e.seed) for e in eps) == KEYS
+    assert {k: v for k, v in _episodes(out).items() if k in before} == before
