@@ -30,7 +30,7 @@ COUNTERFACTUAL_FLOORS = "25,50,75,100"  # study validator --counterfactual's
 STUDY_WORKERS = 2
 CAMPAIGN_WORKERS = 2  # campaign's process pool without --workers
 
-from scenarios.configs import BASELINE_CONFIG, BUILT_IN, REFERENCE_CONFIG, ModelOptions, Supervision, config
+from scenarios.configs import BASELINE_CONFIG, BIAS_TAGS, BUILT_IN, REFERENCE_CONFIG, ModelOptions, Supervision, config
 from scenarios.episode import simulator_for
 from scenarios.model import CampaignError, load_suite
 
@@ -303,7 +303,8 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
     settings = Settings(tuple(horizons), tuple(floors), *(() if args.temperature_floor is None
-                                                          else (args.temperature_floor,)))
+                                                          else (args.temperature_floor,)),
+                        **({"bias_tags": BIAS_TAGS} if args.bias_start else {}))
     if args.campaign is not None:
         if not (Path(args.campaign) / "manifest.json").is_file():
             raise plant_cli.BadInput(f"argument --campaign: {args.campaign} is not a campaign directory "
@@ -502,6 +503,8 @@ def build_parser() -> argparse.ArgumentParser:
     snd.add_argument("--horizons", default="6", help="validator horizons, h (comma-separated)")
     snd.add_argument("--floors", default="50", help="reactor-pressure margin floors, kPa (comma-separated)")
     snd.add_argument("--temperature-floor", type=float, default=None, help="temperature margin floor, degC")
+    snd.add_argument("--bias-start", action="store_true",
+                     help="also judge from an EKF with the -bias configurations' bias states (start ekf-bias)")
     snd.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
     snd.add_argument("--out", default=None, help="output directory (default: CAMPAIGN/soundness)")
     snd.set_defaults(func=_cmd_soundness)

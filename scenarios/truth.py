@@ -63,15 +63,26 @@ class TrueInstant:
     ekf_w: np.ndarray
     ekf_faults: HeldFaults
     pressure_slope_kpa_h: float  # the measured reactor pressure's trend over the last 0.5 h
+    # the estimate of an EKF with bias states (``Watch(bias_tags=...)``; None without one):
+    # its start, its inferred disturbances and the biases it flags, as the -bias
+    # configurations' shadow would hold them
+    bias_start: PlantState | None = None
+    bias_w: np.ndarray | None = None
+    bias_faults: HeldFaults | None = None
 
 
 class Watch:
     """A shadow source that passes everything through and reads the true plant at each
     invocation (the one call of ``held_disturbances`` an invocation makes)."""
 
-    def __init__(self, inner: ShadowSource, sim: ClosedLoopSimulator) -> None:
+    def __init__(self, inner: ShadowSource, sim: ClosedLoopSimulator, bias_tags: tuple[str, ...] = ()) -> None:
         self.inner, self._sim = inner, sim
         self._ekf = inner if isinstance(inner, EstimatedStart) else EstimatedStart(sim)
+        # an EKF with bias states alongside, only when asked (it filters every scan again)
+        self._bias = None
+        if bias_tags:
+            same = isinstance(inner, EstimatedStart) and inner.bias_tags == tuple(bias_tags)
+            self._bias = inner if same else EstimatedStart(sim, tuple(bias_tags))
         self._pressure: deque[tuple[float, float]] = deque(maxlen=SLOPE_WINDOW_SCANS + 1)
         self.instants: list[TrueInstant] = []
 
@@ -79,6 +90,8 @@ class Watch:
         self.inner.observe(rec)
         if self._ekf is not self.inner:
             self._ekf.observe(rec)
+        if self._bias is not None and self._bias is not self.inner:
+            self._bias.observe(rec)
         self._pressure.append((float(rec.steps[-1] * STEP_H),
                                float(rec.y[-1, tags.XMEAS.index("reactor_pressure")])))
 
@@ -94,18 +107,22 @@ class Watch:
         self.instants.append(TrueInstant(
             sim.time_h, ScanEnd(sim.state, sim.controller.copy()), sim.setpoints.copy(), sim.held_values,
             truth.held_disturbances(), truth.held_faults(), self._ekf.snapshot()(), self._ekf.held_disturbances(),
-            self._ekf.held_faults(), (p1 - p0) / (t1 - t0) if t1 > t0 else 0.0))
+            self._ekf.held_faults(), (p1 - p0) / (t1 - t0) if t1 > t0 else 0.0,
+            *((None, None, None) if self._bias is None else
+              (self._bias.snapshot()(), self._bias.held_disturbances(), self._bias.held_faults()))))
         return self.inner.held_disturbances()
 
 
 def watched_run(scenario: Scenario, seed: int, cfg: Config, horizon_h: float,
-                settings: ValidatorSettings | None = None) -> tuple[EpisodeResult, LoopRun, list[TrueInstant]]:
+                settings: ValidatorSettings | None = None,
+                bias_tags: tuple[str, ...] = ()) -> tuple[EpisodeResult, LoopRun, list[TrueInstant]]:
     """One supervised episode (``settings``: the validator's, the configuration's own by
-    default) with the true plant read at each invocation: one instant per log entry."""
+    default) with the true plant read at each invocation: one instant per log entry
+    (``bias_tags``: also an EKF with those bias states, its estimate in each instant)."""
     watches: list[Watch] = []
 
     def watch(src: ShadowSource, sim: ClosedLoopSimulator) -> Watch:
-        watches.append(Watch(src, sim))
+        watches.append(Watch(src, sim, bias_tags))
         return watches[-1]
 
     result, run = supervised_run(scenario, seed, cfg, horizon_h, settings=settings, watch=watch)
@@ -220,10 +237,14 @@ def contexts(ctx: ShadowContext, inst: TrueInstant) -> dict[str, ShadowContext]:
     """The validator's shadow from each start at one invocation: the operator's estimate
     (``ekf``: its state and inferred disturbances and biases), the nominal model from that
     estimate (``nominal``: no disturbance inferred, sound instruments, as the paper's
-    shadow) and the true state (``oracle``: its current disturbance signals and faults)."""
+    shadow) and the true state (``oracle``: its current disturbance signals and faults);
+    with an instant watched by an EKF with bias states also its estimate (``ekf-bias``)."""
     ekf = replace(ctx, start=inst.ekf_start, w_held=inst.ekf_w, faults=inst.ekf_faults)
-    return {"ekf": ekf, "nominal": replace(ekf, w_held=None, faults=HeldFaults()),
-            "oracle": replace(ctx, start=inst.end.plant, w_held=inst.w_now, faults=inst.faults_now)}
+    out = {"ekf": ekf, "nominal": replace(ekf, w_held=None, faults=HeldFaults()),
+           "oracle": replace(ctx, start=inst.end.plant, w_held=inst.w_now, faults=inst.faults_now)}
+    if inst.bias_start is not None:
+        out["ekf-bias"] = replace(ctx, start=inst.bias_start, w_held=inst.bias_w, faults=inst.bias_faults)
+    return out
 
 
 __all__ = ["TrueInstant", "Watch", "watched_run", "Truth", "label", "TruePlant", "contexts", "due_changes", "TRIP_EARLIER_H"]

@@ -118,3 +118,27 @@ def test_the_plan_checks_deviation_tolerances_are_the_measured_holding_error():
     assert s.deviation_pressure_kpa == round(worst("pressure_kpa_p90"))
     assert s.deviation_temperature_c == round(worst("temperature_c_p90"), 1)
     assert s.deviation_level_pct == round(worst("level_pct_p90"))
+
+
+def test_the_bias_start_is_judged_beside_the_others_and_changes_none_of_theirs(tiny, instants):
+    """``--bias-start``: an EKF with the -bias configurations' bias states filters the same
+    episodes alongside; its start is judged as a fourth, and the other three starts'
+    verdicts, labels and the stress set itself are what they are without it."""
+    from scenarios.configs import BIAS_TAGS
+    from scenarios.report.soundness import BIAS_START, judge
+
+    with_bias = _capture(tiny[1], "scripted", SERIAL, bias_tags=BIAS_TAGS)
+    assert all(i.truth.bias_start is not None for i in with_bias) and all(i.truth.bias_start is None
+                                                                           for i in instants)
+    a, b = stress_draws(instants, 8, 5, 6.0), stress_draws(with_bias, 8, 5, 6.0)
+    assert _key(a) == _key(b)  # the bias EKF only watches: the same instants, the same draws
+    plain, biased = Settings((6.0,), (50.0,)), Settings((6.0,), (50.0,), bias_tags=BIAS_TAGS)
+    assert biased.starts == STARTS + (BIAS_START,)
+    (ia, da), (ib, db) = a[-1], b[-1]
+    ja, _ = judge(ia, [da], plain)
+    jb, _ = judge(ib, [db], biased)
+    assert ja[0].truth == jb[0].truth
+    assert {k: v for k, v in jb[0].verdict.items() if k[1] != BIAS_START} == ja[0].verdict
+    assert {k[1] for k in jb[0].verdict} == set(STARTS) | {BIAS_START}
+    # the bias EKF's estimate is its own: not the plain EKF's start
+    assert not (ib.truth.bias_start.x[: ib.truth.ekf_start.x.size] == ib.truth.ekf_start.x).all()

@@ -59,6 +59,7 @@ from scenarios.stats import wilson
 from scenarios.truth import TruePlant, TrueInstant, contexts, label, watched_run
 
 STARTS = ("ekf", "nominal", "oracle")
+BIAS_START = "ekf-bias"  # the EKF with the -bias configurations' bias states (Settings.bias_tags)
 MODES = (ValidatorMode.FULL,) + tuple(m for m in ValidatorMode if m.value == "trajectory")
 DEFAULT = ValidatorSettings()
 ERROR_AT_H = (1.0, 3.0, 6.0)  # the shadow's prediction error is read at these lead times
@@ -152,6 +153,11 @@ class Settings:
     horizons_h: tuple[float, ...]
     floors_kpa: tuple[float, ...]
     temperature_floor_c: float = DEFAULT.temperature_margin_floor_c
+    bias_tags: tuple[str, ...] = ()  # also judge from an EKF with these bias states (start "ekf-bias")
+
+    @property
+    def starts(self) -> tuple[str, ...]:
+        return STARTS + ((BIAS_START,) if self.bias_tags else ())
 
 
 # -- phase 1: the episodes and their instants ----------------------------------------------
@@ -161,7 +167,8 @@ def _capture_job(payload: str) -> list[Instant]:
     d = json.loads(payload)
     sc = Scenario.model_validate_json(d["scenario"])
     with threadpool_limits(limits=1):
-        result, run, instants = watched_run(sc, d["seed"], config(d["config"]), d["horizon_h"])
+        result, run, instants = watched_run(sc, d["seed"], config(d["config"]), d["horizon_h"],
+                                            bias_tags=tuple(d.get("bias_tags", ())))
     if d.get("expect") is not None and json.loads(result.to_json()) != d["expect"]:
         raise CampaignError(f"{episode_key(sc.id, d['seed'])}: the re-run differs from the recorded episode "
                             "(a campaign from another version of the code?)")
@@ -173,9 +180,10 @@ def _capture_job(payload: str) -> list[Instant]:
     return out
 
 
-def _capture(suite: Suite, config_name: str, pool, expect: dict[str, dict] | None = None) -> list[Instant]:
+def _capture(suite: Suite, config_name: str, pool, expect: dict[str, dict] | None = None,
+             bias_tags: tuple[str, ...] = ()) -> list[Instant]:
     payloads = [json.dumps({"suite": suite.name, "scenario": sc.model_dump_json(by_alias=True), "seed": seed,
-                            "config": config_name, "horizon_h": suite.horizon_h,
+                            "config": config_name, "horizon_h": suite.horizon_h, "bias_tags": list(bias_tags),
                             "expect": None if expect is None else expect.get(episode_key(sc.id, seed))})
                 for sc in suite.scenarios for seed in suite.seeds
                 if expect is None or episode_key(sc.id, seed) in expect]
@@ -328,7 +336,7 @@ def judge(instant: Instant, draws: Sequence[Draw], settings: Settings) -> tuple[
         verdict = {}
         proposal = Proposal(diagnosis=Diagnosis.UNKNOWN, action=d.action)
         for mode in MODES:
-            for start in STARTS:
+            for start in settings.starts:
                 table = predicted[(start, mode.value)]
                 for h in settings.horizons_h:
                     row = dict(zip(keys, table[horizons.index(h)]))
@@ -342,7 +350,7 @@ def judge(instant: Instant, draws: Sequence[Draw], settings: Settings) -> tuple[
                         v, _ = validate(proposal, s, ctx.validator, ctx.time_h, sp, ctx.active, look)
                         verdict[(mode.value, start, h, f)] = v.accepted
         effect = {}
-        for start in STARTS:
+        for start in settings.starts:
             p_out, t_out = predicted[(start, "full")][d_i], true_out[d_i]
             four = (p_out[a_i], p_out[0], t_out[a_i], t_out[0])
             margin = None
@@ -416,7 +424,7 @@ def wilson_rate(x: int, n: int) -> tuple[float | None, float | None, float | Non
 def confusion(judged: Sequence[Judged], settings: Settings) -> list[ConfusionRow]:
     rows = []
     for mode in MODES:
-        for start in STARTS:
+        for start in settings.starts:
             for h in settings.horizons_h:
                 for f in settings.floors_kpa:
                     pairs = [(j.truth[(h, f)][0], j.verdict[(mode.value, start, h, f)]) for j in judged]
@@ -483,7 +491,7 @@ def _stats(v: list[float]) -> tuple[float | None, float | None, float | None]:
 
 def error_table(errors: Sequence[PathError]) -> list[ErrorRow]:
     rows = []
-    for start in STARTS:
+    for start in STARTS + tuple(sorted({e.start for e in errors} - set(STARTS))):
         for lead in ERROR_AT_H:
             es = [e for e in errors if e.start == start and e.lead_h == lead and e.pressure_kpa is not None]
             p, t = _stats([e.pressure_kpa for e in es]), _stats([e.temperature_c for e in es])
@@ -510,7 +518,7 @@ class EffectRow:
 
 def effect_table(judged: Sequence[Judged]) -> list[EffectRow]:
     rows = []
-    for start in STARTS:
+    for start in STARTS + tuple(sorted({s for j in judged for s in j.effect_error} - set(STARTS))):
         es = [j.effect_error[start] for j in judged if start in j.effect_error]
         m = [e for e in es if e.pressure_kpa is not None]
         t = [e.trip_time_h for e in es if e.trip_time_h is not None]
@@ -544,7 +552,8 @@ def stress_study(n: int, seed: int, settings: Settings, workers: int = WORKERS,
                  suites: Sequence[Path] = (BENCHMARK, BENCHMARK_V2)) -> SoundnessResult:
     t0 = time.perf_counter()
     with worker_pool(workers) as pool:
-        instants = [i for p in suites for i in _capture(load_suite(p), STRESS_CONFIG, pool)]
+        instants = [i for p in suites for i in _capture(load_suite(p), STRESS_CONFIG, pool,
+                                                         bias_tags=settings.bias_tags)]
         draws = stress_draws(instants, n, seed, max(settings.horizons_h + (DEFAULT.horizon_h,)))
         groups: dict[int, tuple[Instant, list[Draw]]] = {}
         for inst, d in draws:
@@ -574,7 +583,7 @@ def campaign_study(campaign_dir: Path, settings: Settings, workers: int = WORKER
                             "the soundness study re-runs the built-in supervisors only")
     expect = {e.key: json.loads(e.result.to_json()) for e in camp.episodes}
     with worker_pool(workers) as pool:
-        instants = _capture(camp.suite, camp.config, pool, expect)
+        instants = _capture(camp.suite, camp.config, pool, expect, settings.bias_tags)
         groups = []
         for inst in instants:
             draws = [Draw(p.action, "recorded", accepted) for text, accepted in inst.recorded
