@@ -4,6 +4,7 @@ no leakage, and the reward's order. Short horizons (5-6 h: two or more invocatio
 
 from __future__ import annotations
 
+import gc
 import json
 import subprocess
 import sys
@@ -43,10 +44,13 @@ def hold(diagnosis: str = "none") -> dict:
 
 def test_check_env_passes():
     env = make(scenario="A1", horizon_h=6.0)  # two invocations at least: the checker's first step must not truncate
+    gc.collect()  # an earlier test's unclosed sockets warn when collected, not the checker
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped)
-    assert not [str(w.message) for w in caught]
+    # the checker's findings are warnings of their own categories; a ResourceWarning is some
+    # other object's finalizer running meanwhile
+    assert not [str(w.message) for w in caught if not issubclass(w.category, ResourceWarning)]
     assert env.unwrapped.spec.id == gym_env.ENV_ID
 
 
