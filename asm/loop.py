@@ -25,7 +25,7 @@ from asm import alarms as alarm_mod
 from asm.interface import Diagnosis, Reason, parse_proposal
 from asm.invocation import InvocationPolicy, InvocationState, decide, effective_at
 from asm.protocol import Reply, Request, ShadowContext, Supervisor
-from asm.summary import CONSTRAINED, TREND_WINDOW_H, PlanCheck, RecentAction, SummaryInputs, build
+from asm.summary import CONSTRAINED, OVERRIDES, TREND_WINDOW_H, PlanCheck, RecentAction, SummaryInputs, build
 from asm.transcript import Transcript
 from asm.validator import (Recheck, ValidatorMode, ValidatorSettings, ValidatorState, deviated, is_reversion,
                            plan_recheck, validate)
@@ -454,8 +454,8 @@ def _loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], settings:
         t_win = np.array(times)
         summ = build(SummaryInputs(
             time_h=t_win, xmeas=np.array(ys), alarms=a_state, setpoints=sp, saturated=diag.saturated,
-            overrides={"pressure": diag.pressure_override_active, "recycle": diag.recycle_override_active,
-                       "feed_saturation": diag.feed_saturation_active}, protections=active,
+            overrides=dict(zip(OVERRIDES, (diag.pressure_override_active, diag.recycle_override_active,
+                                           diag.feed_saturation_active), strict=True)), protections=active,
             residuals={f.name: (f.z, f.unit) for f in flags},
             recent_actions=tuple(r for r in (t.recent(now, y) for t in taken) if r is not None),
             held_projection=held, nominal=_nominal(snaps[0], t_win, settings.shadow_step_s), operating_target=operating_target,

@@ -29,6 +29,9 @@ TREND_WINDOW_H = 1.0
 TRENDED = ("reactor_pressure", "reactor_temperature", "reactor_level", "separator_level", "stripper_level",
            "stripper_underflow", "product_g", "compressor_work", "purge_rate")
 CONSTRAINED = tuple(t.name for t in tags.XMEAS if t.hard_low is not None or t.hard_high is not None)
+# the regulatory layer's overrides the summary reports by name (``SummaryInputs.overrides``)
+OVERRIDES = ("pressure", "recycle", "feed_saturation")
+RECENT_ACTIONS_SHOWN = 3  # the summary lists the last three accepted actions whose paths still run
 
 
 def estimate_tokens(text: str) -> int:
@@ -317,7 +320,7 @@ def _fields(inp: SummaryInputs) -> dict[Tier, dict]:
                 "trip_reason": h.trip_reason, "min_margins": {k: _round(v) for k, v in h.min_margins.items()}}
     out[Tier.ACTIONS_AND_PROJECTION] = {
         "recent_actions": [{"time_h": _round(a.time_h, 4), "action": a.action, "converged": a.converged()}
-                           for a in inp.recent_actions[-3:]],
+                           for a in inp.recent_actions[-RECENT_ACTIONS_SHOWN:]],
         "projection_if_held": proj}
     if inp.plan_check is not None:  # never in the other modes: their summaries are as they were
         pc = inp.plan_check

@@ -61,13 +61,13 @@ from asm.interface import MAX_MOVE, Diagnosis
 from asm.invocation import InvocationPolicy
 from asm.loop import LoopRun
 from asm.protocol import Reply
-from asm.summary import CONSTRAINED, TRENDED, Tier
+from asm.summary import CONSTRAINED, OVERRIDES, RECENT_ACTIONS_SHOWN, TRENDED, Tier
 from estimation.residuals import RESIDUALS
 from estimation.whatif import HARD_MARGINS
 from tep_casadi import tags
 from tep_casadi.files import atomic_write
 from tep_casadi.plant import Trip
-from tep_casadi.regulatory.actions import Action, Procedure
+from tep_casadi.regulatory.actions import Action, ActivateAction, Procedure
 
 from scenarios.campaign import BENCHMARK
 from scenarios.configs import config as config_named
@@ -80,15 +80,13 @@ ENV_ID = "tep_asm/Supervisory-v0"
 
 KINDS = ("none", "setpoint", "activate", "procedure", "shutdown")
 SETPOINT_NAMES = tags.SETPOINTS.names
-COMPONENTS = ("trims", "overrides")
+COMPONENTS = typing.get_args(ActivateAction.model_fields["component"].annotation)  # the action's own order
 PROCEDURES = tuple(p.value for p in Procedure)
 DIAGNOSES = tuple(d.value for d in Diagnosis)
-OVERRIDES = ("pressure", "recycle", "feed_saturation")  # the loop's override names (asm.loop)
 ALARM_NAMES = tuple(a.name for a in ALARMS)
 RESIDUAL_NAMES = tuple(r.name for r in RESIDUALS)
 HELD_MARGIN_NAMES = tuple(HARD_MARGINS)
 TRIP_REASONS = tuple(t.reason or "none" for t in Trip)  # index 0: no trip predicted
-MAX_RECENT_ACTIONS = 3  # the summary shows the last three
 
 _UNION_KINDS = {typing.get_args(a.model_fields["kind"].annotation)[0] for a in typing.get_args(typing.get_args(Action)[0])}
 if set(KINDS) != _UNION_KINDS:  # the action union changed: this table must follow it
@@ -190,8 +188,8 @@ FLAG_FIELDS = (
     FlagField("overrides_active", OVERRIDES),
     FlagField("valves_saturated_low", tags.XMV.names),
     FlagField("valves_saturated_high", tags.XMV.names),
-    FlagField("recent_action_count", n=MAX_RECENT_ACTIONS + 1),
-    FlagField("recent_actions_unconverged", n=MAX_RECENT_ACTIONS + 1),
+    FlagField("recent_action_count", n=RECENT_ACTIONS_SHOWN + 1),
+    FlagField("recent_actions_unconverged", n=RECENT_ACTIONS_SHOWN + 1),
     FlagField("held_within_constraints", ("within_constraints",)),
     FlagField("held_trip_predicted", ("trip_predicted",)),
     FlagField("held_trip_reason", n=len(TRIP_REASONS)),
@@ -199,7 +197,7 @@ FLAG_FIELDS = (
     FlagField("plan_revert_recommended", ("revert",)),
     FlagField("flat_lined", tags.CONTINUOUS),
 )
-_BOX = {f.name: f for f in BOX_FIELDS}
+_FLAGS = {g.name: g for g in FLAG_FIELDS}
 
 
 def observation_space() -> spaces.Dict:
@@ -249,12 +247,12 @@ class _Filler:
             self.obs[f"{name}_present"][index] = 1
 
     def flag(self, name: str, label: str) -> None:
-        labels = next(g.labels for g in FLAG_FIELDS if g.name == name)
+        labels = _FLAGS[name].labels
         if label in labels:
             self.obs[name][labels.index(label)] = 1
 
     def count(self, name: str, n: int) -> None:
-        top = next(g.n for g in FLAG_FIELDS if g.name == name) - 1
+        top = _FLAGS[name].n - 1
         self.obs[name] = np.int64(min(max(n, 0), top))
 
     def done(self) -> dict[str, np.ndarray | np.int64]:

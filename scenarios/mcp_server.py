@@ -36,6 +36,7 @@ from asm.protocol import Reply
 from tep_casadi.files import atomic_write
 from tep_casadi.regulatory.actions import Action
 
+from scenarios.campaign import _package_version as package_version
 from scenarios.configs import Config
 from scenarios.episode import EpisodeResult, EpisodeSession, invocation_log
 from scenarios.model import CampaignError, Scenario
@@ -245,7 +246,7 @@ def check_out(out: Path | None) -> None:
 
 def build_server(task: SupervisoryTask) -> MCPServer:
     """The MCP server of ``task``: five tools, Part A of the prompt as its instructions."""
-    server = MCPServer("tep-asm", instructions=part_a(), version=_version())
+    server = MCPServer("tep-asm", instructions=part_a(), version=package_version())
 
     def _record_client(ctx: Context) -> None:
         try:
@@ -292,15 +293,6 @@ def build_server(task: SupervisoryTask) -> MCPServer:
         return task.status().model_dump_json()
 
     return server
-
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("tep-asm")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 def serve(scenario: Scenario, seed: int, config: Config, horizon_h: float, out: Path | None) -> SupervisoryTask:

@@ -489,9 +489,14 @@ def _stats(v: list[float]) -> tuple[float | None, float | None, float | None]:
     return round(float(np.median(a)), 3), round(float(np.percentile(a, 90)), 3), round(float(np.mean(v)), 3)
 
 
+def _starts_in(seen: set[str]) -> tuple[str, ...]:
+    """The three starts, then any other a study judged from (``ekf-bias``)."""
+    return STARTS + tuple(sorted(seen - set(STARTS)))
+
+
 def error_table(errors: Sequence[PathError]) -> list[ErrorRow]:
     rows = []
-    for start in STARTS + tuple(sorted({e.start for e in errors} - set(STARTS))):
+    for start in _starts_in({e.start for e in errors}):
         for lead in ERROR_AT_H:
             es = [e for e in errors if e.start == start and e.lead_h == lead and e.pressure_kpa is not None]
             p, t = _stats([e.pressure_kpa for e in es]), _stats([e.temperature_c for e in es])
@@ -518,7 +523,7 @@ class EffectRow:
 
 def effect_table(judged: Sequence[Judged]) -> list[EffectRow]:
     rows = []
-    for start in STARTS + tuple(sorted({s for j in judged for s in j.effect_error} - set(STARTS))):
+    for start in _starts_in({s for j in judged for s in j.effect_error}):
         es = [j.effect_error[start] for j in judged if start in j.effect_error]
         m = [e for e in es if e.pressure_kpa is not None]
         t = [e.trip_time_h for e in es if e.trip_time_h is not None]
