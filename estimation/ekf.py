@@ -491,6 +491,8 @@ class PlantEKF(ReferenceEKF):
         r = np.concatenate([_NOISE_VAR[_CONT], _NOISE_VAR[_ANALYZED[shown]]])
         if self._bias_cols.size:  # a biased tag reads h_j(x, d) + b_j
             resid[self._bias_rows] -= s[self._bias_cols]
+        self._observed(resid, r, hc)
+        if self._bias_cols.size:
             x_new, P_new = C.joseph_update(s, self.filter.P, hc, NX + ND, NX + ND + NA + shown, resid, r,
                                            self._bias_rows, self._bias_cols)
         else:
@@ -498,6 +500,12 @@ class PlantEKF(ReferenceEKF):
         self.filter.x = x_new
         self.filter.P = 0.5 * (P_new + P_new.T)
         self._project()
+
+    def _observed(self, resid: np.ndarray, r: np.ndarray, hc: np.ndarray) -> None:
+        """The innovation (continuous XMEAS first, then any new analyzer values), the
+        measurement variances and the continuous outputs' Jacobian, before the update
+        uses them; the prior is still ``filter.P``. A subclass may read them or scale a
+        variance in place (estimation.fdi: the fault tests and a de-weighted tag)."""
 
     def _project(self) -> None:
         """As ``ReferenceEKF._project``, each QP solved exactly (``ekf_compiled.project_exact``)

@@ -252,3 +252,31 @@ def project_exact(s: np.ndarray, Pc: np.ndarray, rows: np.ndarray, lo: np.ndarra
                 continue
         return s + Pc[:, act] @ mu
     raise ProjectionNotSettled(f"active set did not settle in {max_iter} iterations")
+
+
+@lru_cache(maxsize=1)
+def rhs_input_jacobian(nx: int, nu: int) -> np.ndarray:
+    """d(rhs)/d(valve commands), (nx, nu): the commands enter the model only through the
+    valves' first-order lags (tep_casadi.equations: dv_i/dt = (vcv_i - v_i) / tau_i), so
+    the right-hand side is linear in them and its Jacobian is one constant matrix, read
+    from the CasADi model at the base point."""
+    f = build()
+    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    w = ca.DM(__import__("tep_casadi.tags", fromlist=["tags"]).DISTURBANCE_SIGNALS.base_vector())
+    jac = ca.Function("rhs_du", [x, u], [ca.jacobian(f.rhs(x, u, w), u)])
+    from tep_casadi import constants as k
+
+    return np.array(jac(np.array(k.INITIAL_STATE), np.zeros(nu)))
+
+
+def step_input_matrix(stages: np.ndarray, fu: np.ndarray, nx: int) -> np.ndarray:
+    """One RK4 step's Jacobian with respect to the commands (nx, nu), held over the step,
+    by the same chain rule through the stages as ``step_jacobian`` (the rhs is linear in
+    the commands, d rhs/du = ``fu`` at every stage)."""
+    h = STEP_H
+    a2, a3, a4 = stages[nx:2 * nx, :nx], stages[2 * nx:3 * nx, :nx], stages[3 * nx:, :nx]
+    dk1 = fu
+    dk2 = fu + 0.5 * h * (a2 @ dk1)
+    dk3 = fu + 0.5 * h * (a3 @ dk2)
+    dk4 = fu + h * (a4 @ dk3)
+    return (h / 6.0) * (dk1 + 2.0 * dk2 + 2.0 * dk3 + dk4)

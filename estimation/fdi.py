@@ -1,0 +1,726 @@
+"""Fault detection and isolation for every transmitter and valve, and the corrected estimate.
+
+The operator's EKF (``estimation.ekf``) assumes that every transmitter reads the plant and
+every valve follows its command. ``FdiEstimator`` runs that filter and doubts it: at
+each scan it tests, on the filter's own innovations, a bias and a drift on each of the 22
+continuous XMEAS and a stuck position on each of the 12 XMVs (``estimation.glr``, Willsky
+and Jones' GLR with fault signatures from the model's Jacobians), and a frozen reading on
+each continuous XMEAS (a variance test against the model's measurement-noise law: a live
+transmitter carries its noise, a frozen one repeats itself). Every hypothesis keeps its
+evidence (``evidence``): the log-likelihood ratio against no fault at its best onset, the
+onset and the fitted size.
+
+Isolation: the best hypothesis is isolated when its log-likelihood ratio has crossed the
+detection threshold (a false-alarm probability per scan over every hypothesis and onset,
+Bonferroni) on ``confirm_scans`` scans in a row, and beats the best hypothesis on any
+other tag by the isolation odds. The isolated fault is then taken into the filter, and
+the filter is run again from its onset (the stored scans since then), so the estimate is
+the one a filter aware of the fault from its onset gives:
+
+* a bias or a drift: a bias state for that transmitter (Friedland's augmented state, as
+  ``PlantEKF(bias_tags=...)``), started at the GLR's estimate;
+* a frozen transmitter: its reading no longer updates the filter (de-weighted);
+* a stuck valve: the filter's model moves that valve to its stuck position, not to the
+  command.
+
+Release: a transmitter whose reading stepped back by the offset the filter held (a bias
+of that known size, tested on the corrected filter's innovations), a frozen reading that
+carries noise again, a valve whose innovations show it following its command again (the
+known signature of the command's moves since the valve froze) are released, and the filter goes back to
+trusting that instrument. What the shadow holds is ``held_faults``: the isolated faults
+as they stand, as the benchmark's oracle holds the true ones.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+
+import numpy as np
+from scipy.stats import chi2
+
+from estimation import ekf as E
+from estimation import ekf_compiled as C
+from estimation.glr import GlrBank, Signatures, signatures
+from tep_casadi import constants as k
+from tep_casadi import tags
+from tep_casadi.disturbances import STEP_H
+from tep_casadi.faults import FaultKind, HeldFault, HeldFaults
+
+NU = len(tags.XMV)
+NC = len(tags.CONTINUOUS)
+_NOISE_STD = np.array([k.XMEAS_NOISE_STD[tags.XMEAS.index(t)] for t in tags.CONTINUOUS])
+# A de-weighted (frozen) transmitter's variance is its noise variance times this: its gain
+# in the filter is then below 1e-10 of a sound one's.
+DEWEIGHT = 1e12
+
+
+@dataclass(frozen=True)
+class FdiSettings:
+    """The tests' settings; every threshold is a probability or odds, not a tag's number.
+
+    * ``false_alarm_per_scan``: the probability, under no fault, that the largest GLR of
+      all hypotheses and onsets crosses the detection threshold in one scan (the threshold
+      is the chi-square(1) quantile of this over their number, Bonferroni);
+    * ``isolation_odds``: how many times likelier the isolated hypothesis must be than the
+      best one on any other tag;
+    * ``confirm_scans``: scans in a row the same hypothesis must lead above the threshold;
+    * ``window_h``: the oldest onset considered; ``refresh_h``: how often the signatures
+      are recomputed at the filter's current linearization;
+    * ``freeze_scans``, ``freeze_alpha``: a reading is frozen when the chi-square
+      probability of its last ``freeze_scans`` differences being that small under its
+      noise is below ``freeze_alpha``;
+    * ``tags``, ``valves``: the transmitters (continuous XMEAS) and valves (XMV) doubted;
+      None: all of them."""
+
+    false_alarm_per_scan: float = 1e-3
+    isolation_odds: float = 100.0
+    confirm_scans: int = 3
+    window_h: float = 1.0
+    refresh_h: float = 0.5
+    freeze_scans: int = 5
+    freeze_alpha: float = 1e-9
+    tags: tuple[str, ...] | None = None
+    valves: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("false_alarm_per_scan", "freeze_alpha"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and 0.0 < v < 1.0):
+                raise ValueError(f"FDI setting {name} = {v}: a probability strictly between 0 and 1")
+        if not (np.isfinite(self.isolation_odds) and self.isolation_odds >= 1.0):
+            raise ValueError(f"FDI setting isolation_odds = {self.isolation_odds}: odds of at least 1")
+        for name in ("confirm_scans", "freeze_scans"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"FDI setting {name} = {v}: a whole number of scans, at least 1")
+        for name in ("window_h", "refresh_h"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 2 * E.SCAN_H):
+                raise ValueError(f"FDI setting {name} = {v} h: at least two scans ({2 * E.SCAN_H:g} h)")
+        if self.tags is not None:
+            if isinstance(self.tags, str):
+                raise ValueError(f"FDI setting tags: a list of XMEAS names, not the string {self.tags!r}")
+            for t in self.tags:
+                if t not in tags.CONTINUOUS:
+                    what = "an analyzer tag (sampled)" if t in tags.XMEAS.names else "not an XMEAS tag"
+                    raise ValueError(f"FDI setting tags: {t!r} is {what}; the tests cover the 22 continuous XMEAS")
+        if self.valves is not None:
+            if isinstance(self.valves, str):
+                raise ValueError(f"FDI setting valves: a list of XMV names, not the string {self.valves!r}")
+            for t in self.valves:
+                if t not in tags.XMV.names:
+                    raise ValueError(f"FDI setting valves: {t!r} is not an XMV tag")
+
+    @property
+    def window_scans(self) -> int:
+        return int(round(self.window_h / E.SCAN_H))
+
+    @property
+    def refresh_scans(self) -> int:
+        return int(round(self.refresh_h / E.SCAN_H))
+
+    @property
+    def sensor_tags(self) -> tuple[str, ...]:
+        return tags.CONTINUOUS if self.tags is None else tuple(t for t in tags.CONTINUOUS if t in self.tags)
+
+    @property
+    def valve_tags(self) -> tuple[str, ...]:
+        return tags.XMV.names if self.valves is None else tuple(t for t in tags.XMV.names if t in self.valves)
+
+    def threshold(self) -> float:
+        """The detection threshold on a log-likelihood ratio (chi-square units, 1 dof)."""
+        n = (2 * len(self.sensor_tags) + len(self.valve_tags)) * self.window_scans
+        return float(chi2.isf(self.false_alarm_per_scan / max(n, 1), 1))
+
+    def margin(self) -> float:
+        """The isolation margin on a log-likelihood ratio: 2 ln(odds)."""
+        return 2.0 * float(np.log(self.isolation_odds))
+
+    def freeze_bound(self) -> float:
+        """The sum of squared normalized differences below which a reading is frozen."""
+        return float(chi2.ppf(self.freeze_alpha, self.freeze_scans))
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """One hypothesis at one scan: its log-likelihood ratio against no fault (twice the
+    log, chi-square units) at its best onset, that onset, and the fitted size (a bias in
+    the tag's unit, a rate per hour, the held reading, or a stuck valve's position in %)."""
+
+    tag: str
+    kind: FaultKind
+    llr: float
+    onset_h: float
+    size: float
+
+
+@dataclass(frozen=True)
+class IsolatedFault:
+    """A fault the estimator has isolated and holds: ``magnitude`` is the bias (tag unit),
+    the drift's rate per hour, the frozen reading or the stuck position (%); ``offset`` the
+    offset now for a bias or drift; ``confidence`` the posterior probability of this
+    hypothesis against no fault and every other one at isolation (equal prior odds)."""
+
+    tag: str
+    kind: FaultKind
+    magnitude: float
+    offset: float
+    onset_h: float
+    isolated_h: float
+    confidence: float
+
+    def held(self) -> HeldFault:
+        if self.kind is FaultKind.SENSOR_BIAS:
+            return HeldFault(self.kind, self.tag, self.offset, 0.0)
+        if self.kind is FaultKind.SENSOR_DRIFT:
+            return HeldFault(self.kind, self.tag, self.offset, self.magnitude)
+        return HeldFault(self.kind, self.tag, self.magnitude, 0.0)
+
+
+@dataclass(frozen=True)
+class _Fault:
+    """An isolated fault as the filter takes it: from scan ``onset`` (the estimator's scan
+    count) on."""
+
+    tag: str
+    kind: FaultKind
+    onset: int
+    size: float  # the bias at onset, the rate, the held reading, the stuck position
+    isolated_scan: int
+    confidence: float
+    step_onset: int | None = None  # a transmitter's: where a step would start (the bias GLR's onset)
+
+
+@dataclass(frozen=True)
+class _Config:
+    """What the filter assumes of the instruments at one scan."""
+
+    bias_tags: tuple[str, ...] = ()
+    deweighted: tuple[str, ...] = ()
+    stuck: tuple[tuple[str, float], ...] = ()
+
+
+def _config(faults: tuple[_Fault, ...], scan: int) -> _Config:
+    on = [f for f in faults if f.onset <= scan]
+    return _Config(
+        tuple(f.tag for f in on if f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT)),
+        tuple(f.tag for f in on if f.kind is FaultKind.SENSOR_FREEZE),
+        tuple((f.tag, f.size) for f in on if f.kind is FaultKind.VALVE_STUCK))
+
+
+class _FaultAwareEKF(E.PlantEKF):
+    """``PlantEKF`` with the isolated faults in it: bias states (the base class), tags
+    de-weighted, valves moved to their stuck positions. Keeps the last innovation (the 22
+    continuous XMEAS, bias-corrected) and what the signatures need (prior covariance,
+    output Jacobian, variances)."""
+
+    def __init__(self, config: _Config, **kw) -> None:
+        super().__init__(bias_tags=config.bias_tags, **kw)
+        self.config = config
+        self._deweight = np.array([tags.CONTINUOUS.index(t) for t in config.deweighted], dtype=int)
+        self._stuck = [(tags.XMV.index(t), c) for t, c in config.stuck]
+        self.innovation = np.zeros(NC)
+        self.prior_P = self.filter.P
+        self.hc = np.zeros((NC, E.NX + E.ND))
+        self.r_cont = E._NOISE_VAR[E._CONT].copy()
+        self.xmv_used = np.array(tags.XMV.base_vector())
+
+    def predict(self, xmv, gas_sample_offset, product_sample_offset) -> None:
+        if self._stuck:
+            xmv = np.array(xmv, float)
+            for j, c in self._stuck:
+                xmv[j] = c
+        self.xmv_used = xmv
+        super().predict(xmv, gas_sample_offset, product_sample_offset)
+
+    def _observed(self, resid, r, hc) -> None:
+        if self._deweight.size:
+            r[self._deweight] *= DEWEIGHT
+        self.innovation = resid[:NC].copy()
+        self.r_cont = r[:NC].copy()
+        self.prior_P = self.filter.P
+        self.hc = hc
+
+    def H(self) -> np.ndarray:
+        """The continuous measurements' Jacobian on the whole augmented state."""
+        H = np.zeros((NC, self._n))
+        H[:, : E.NX + E.ND] = self.hc
+        H[self._bias_rows, self._bias_cols] = 1.0
+        return H
+
+
+@lru_cache(maxsize=1)
+def _valve_rhs_jacobian() -> np.ndarray:
+    return C.rhs_input_jacobian(E.NX, NU)
+
+
+def _bias_start(f: _Fault) -> tuple[float, float]:
+    """A new bias state's value and standard deviation at the fault's onset: the GLR's
+    bias (zero for a drift, whose offset starts at zero), the filter's prior spread."""
+    return (f.size if f.kind is FaultKind.SENSOR_BIAS else 0.0,
+            E.BIAS_INITIAL_STD_SPAN_FRACTION * tags.XMEAS[f.tag].span)
+
+
+def _resumed(config: _Config, s: np.ndarray, P: np.ndarray, step: int, old: _Config,
+             faults: tuple[_Fault, ...] = ()) -> _FaultAwareEKF:
+    """A filter under ``config`` continuing from (s, P) of a filter under ``old``: bias
+    states kept by name, new ones appended as ``_bias_start`` of their fault, released
+    ones dropped."""
+    bias_init = {f.tag: _bias_start(f) for f in faults if f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT)}
+    ekf = _FaultAwareEKF(config)
+    keep = np.arange(E.N)
+    s_new = [s[:E.N]]
+    for t in config.bias_tags:
+        if t in old.bias_tags:
+            keep = np.append(keep, E.N + old.bias_tags.index(t))
+    idx = [int(i) for i in keep]
+    n_old = len(idx)
+    s_new = s[idx]
+    P_new = P[np.ix_(idx, idx)]
+    added = [t for t in config.bias_tags if t not in old.bias_tags]
+    # the filter's bias order is config.bias_tags: kept ones first in old order, then added
+    order_kept = [t for t in old.bias_tags if t in config.bias_tags]
+    if tuple(order_kept + added) != config.bias_tags:
+        raise AssertionError("bias states must be appended in isolation order")
+    if added:
+        b = np.array([bias_init[t][0] for t in added])
+        sd = np.array([bias_init[t][1] for t in added])
+        s_new = np.concatenate([s_new, b])
+        P_big = np.zeros((n_old + len(added),) * 2)
+        P_big[:n_old, :n_old] = P_new
+        P_big[n_old:, n_old:] = np.diag(sd ** 2)
+        P_new = P_big
+    ekf.filter.x = s_new.copy()
+    ekf.filter.P = P_new.copy()
+    ekf.prior_P = ekf.filter.P
+    ekf.step = step
+    return ekf
+
+
+@dataclass
+class _Scan:
+    """One scan's inputs, kept so that the filter can be run again from an onset."""
+
+    xmv: np.ndarray
+    y: np.ndarray
+    gas: int | None
+    product: int | None
+
+
+@dataclass
+class _Checkpoint:
+    scan: int  # the estimator's scan count after which (s, P) hold
+    step: int
+    s: np.ndarray
+    P: np.ndarray
+    config: _Config
+
+
+class FdiEstimator:
+    """The EKF with fault detection and isolation over every continuous XMEAS and XMV.
+
+    ``step`` takes one scan (the command held over it, the measurement at its end, the
+    analyzers' sample offsets); ``filter_record`` a recorded stretch, as
+    ``estimation.ekf.filter_record``. ``estimate`` is the corrected estimate, ``isolated``
+    the faults it holds, ``evidence`` every hypothesis at the last scan."""
+
+    def __init__(self, settings: FdiSettings | None = None) -> None:
+        self.settings = settings or FdiSettings()
+        s = self.settings
+        self._window = s.window_scans
+        self._lambda = s.threshold()
+        self._margin = s.margin()
+        self._freeze_bound = s.freeze_bound()
+        self._sensor_idx = np.array([tags.CONTINUOUS.index(t) for t in s.sensor_tags], dtype=int)
+        self._valve_idx = np.array([tags.XMV.index(t) for t in s.valve_tags], dtype=int)
+        self._faults: tuple[_Fault, ...] = ()
+        self._released: list[tuple[_Fault, int]] = []
+        self._ekf = _FaultAwareEKF(_Config())
+        self._bank = GlrBank(NC, NU, self._window)
+        self._sig: Signatures | None = None
+        self._since_refresh = 0
+        self.scan = 0  # scans filtered
+        self.restarts = 0
+        self._history: deque[_Scan] = deque(maxlen=self._window + 1)
+        self._checkpoints: deque[_Checkpoint] = deque()
+        self._streak: tuple[tuple[str, FaultKind] | None, int] = (None, 0)
+        self._y_prev: np.ndarray | None = None
+        self._diff2 = np.zeros((s.freeze_scans, NC))  # normalized squared differences, newest last
+        self._flat_since = np.full(NC, -1)  # scan at which each reading's current flat run began
+        self._release_count: dict[tuple[str, bool], int] = {}
+        # each held bias or drift's bias-state estimate since its onset: (scan, value), newest last
+        self._bias_hist: dict[str, deque[tuple[int, float]]] = {}
+        self._last = None  # the last scan's best onsets and freeze flags (for ``evidence``)
+        self._flat_bound = float(chi2.ppf(s.freeze_alpha, 1))
+        self._est = self._ekf.estimate()
+
+    # -- public ---------------------------------------------------------------------------
+    @property
+    def time_h(self) -> float:
+        return self._ekf.step * STEP_H
+
+    def estimate(self) -> E.Estimate:
+        return self._est
+
+    def isolated(self) -> tuple[IsolatedFault, ...]:
+        est = self._est
+        out = []
+        for f in self._faults:
+            offset, mag = f.size, f.size
+            if f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT):
+                offset = est.sensor_bias.get(f.tag, f.size)
+                mag = offset if f.kind is FaultKind.SENSOR_BIAS else self._drift_rate(f)
+            out.append(IsolatedFault(f.tag, f.kind, float(mag), float(offset), self._onset_h(f.onset),
+                                     self._scan_h(f.isolated_scan), f.confidence))
+        return tuple(out)
+
+    def _drift_rate(self, f: _Fault) -> float:
+        """A drift's rate per hour: the least-squares ramp from zero at onset through the
+        bias state's estimates since (the GLR's rate until they span 0.1 h)."""
+        fit = self._path_fit(f)
+        return f.size if fit is None else fit[1]
+
+    def _path_fit(self, f: _Fault) -> tuple[float, float, float] | None:
+        """The bias-state path since the onset fitted both ways, in units of its standard
+        deviation squared: (RSS as a constant bias - RSS as a ramp from zero, the ramp's
+        rate per hour, the constant), or None before the path spans 0.1 h."""
+        hist = self._bias_hist.get(f.tag)
+        if hist is None or len(hist) < 10:
+            return None
+        scans, b = np.array([h[0] for h in hist], float), np.array([h[1] for h in hist])
+        tau = (scans - f.onset + 1) * E.SCAN_H  # the drift's offset at a scan's end
+        rate = float(tau @ b / (tau @ tau))
+        # a bias: zero before its step, a constant from it
+        after = scans >= (f.onset if f.step_onset is None else f.step_onset)
+        mean = float(b[after].mean()) if after.any() else 0.0
+        rss_step = np.sum(b[~after] ** 2) + np.sum((b[after] - mean) ** 2)
+        sd = max(self._est.sensor_bias_std.get(f.tag, 0.0), 1e-12)
+        return float((rss_step - np.sum((b - rate * tau) ** 2)) / sd ** 2), rate, mean
+
+    def held_faults(self) -> HeldFaults:
+        return HeldFaults(tuple(f.held() for f in self.isolated()))
+
+    def filter_record(self, steps: np.ndarray, y: np.ndarray, xmv: np.ndarray, gas_due: np.ndarray,
+                      product_due: np.ndarray) -> E.Estimate:
+        """Every scan of a recorded closed-loop stretch (as ``estimation.ekf.filter_record``)."""
+        first = int(steps[0]) - 1
+        offsets = np.arange(1, E.STEPS_PER_SCAN + 1)
+        for i in range(steps.size // E.STEPS_PER_SCAN):
+            start = first + i * E.STEPS_PER_SCAN
+            rows = slice(i * E.STEPS_PER_SCAN, (i + 1) * E.STEPS_PER_SCAN)
+            gas = offsets[gas_due[start + offsets]]
+            prod = offsets[product_due[start + offsets]]
+            self.step(xmv[rows][0], y[rows][-1], int(gas[0]) if gas.size else None,
+                      int(prod[0]) if prod.size else None)
+        return self._est
+
+    def step(self, xmv: np.ndarray, y: np.ndarray, gas: int | None, product: int | None) -> None:
+        """One scan: filter, test, isolate or release."""
+        self.scan += 1
+        self._history.append(_Scan(np.array(xmv, float), np.array(y, float), gas, product))
+        ok = self._filter_one(self._ekf, self._history[-1])
+        if not ok:
+            self._restart()
+            return
+        plain = gas is None and product is None
+        if self._sig is None or (self._since_refresh >= self.settings.refresh_scans and plain):
+            self._refresh()
+        self._since_refresh += 1
+        eps = self._sig.whiten(self._ekf.innovation)
+        self._bank.step(self._sig, eps, np.asarray(xmv, float))
+        self._freeze_test(np.asarray(y, float))
+        self._decide(np.asarray(xmv, float), np.asarray(y, float))
+        self._checkpoint()
+        self._est = self._ekf.estimate()
+        self._record_bias(self.scan, self._est)
+        self._revise_kinds()
+
+    def _record_bias(self, scan: int, est: E.Estimate) -> None:
+        held = {f.tag for f in self._faults if f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT)}
+        for t in list(self._bias_hist):
+            if t not in held:
+                del self._bias_hist[t]
+        for t in held:
+            if t in est.sensor_bias:
+                self._bias_hist.setdefault(t, deque(maxlen=self._window)).append((scan, est.sensor_bias[t]))
+
+    def _revise_kinds(self) -> None:
+        """A bias and a drift on one transmitter take the same bias state; which one it is
+        the state's path since onset says: a step to a constant, or a ramp from zero. The
+        label changes when the other fits better by the isolation margin."""
+        out, changed = [], False
+        for f in self._faults:
+            fit = self._path_fit(f) if f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT) else None
+            if fit is not None:
+                gain, rate, mean = fit
+                if f.kind is FaultKind.SENSOR_BIAS and gain > self._margin:
+                    f, changed = replace(f, kind=FaultKind.SENSOR_DRIFT, size=rate), True
+                elif f.kind is FaultKind.SENSOR_DRIFT and -gain > self._margin:
+                    f, changed = replace(f, kind=FaultKind.SENSOR_BIAS, size=mean), True
+            out.append(f)
+        if changed:
+            self._faults = tuple(out)
+
+    # -- filtering --------------------------------------------------------------------------
+    @staticmethod
+    def _filter_one(ekf: _FaultAwareEKF, scan: _Scan) -> bool:
+        try:
+            ekf.predict(scan.xmv, scan.gas, scan.product)
+            ekf.update(scan.y, scan.gas is not None, scan.product is not None)
+        except np.linalg.LinAlgError:
+            return False
+        return bool(np.all(np.isfinite(ekf.filter.x)))
+
+    def _restart(self) -> None:
+        """The filter broke down: start again at the last good estimate, as an operator
+        restarts an estimator; the isolated faults stay."""
+        self.restarts += 1
+        est = self._est
+        config = _config(self._faults, self.scan)
+        bias0 = np.array([est.sensor_bias.get(t, 0.0) for t in config.bias_tags]) if config.bias_tags else None
+        ekf = _FaultAwareEKF(config, x0=est.x, bias0=bias0)
+        ekf.step = self._ekf.step
+        self._ekf = ekf
+        self._sig = None
+        self._bank.reset()
+        self._checkpoints.clear()
+        self._est = self._ekf.estimate()
+
+    def _refresh(self) -> None:
+        """The signatures at the filter's current linearization."""
+        ekf = self._ekf
+        s = ekf.filter.x
+        x, d = s[E.SLICE_X], s[E.SLICE_D]
+        stages = ekf._stages(x, d, ekf.xmv_used)[0]
+        j1 = C.step_jacobian(stages, E.NX)
+        b1 = C.step_input_matrix(stages, _valve_rhs_jacobian(), E.NX)
+        top = C.top_rows_power(np.hstack([j1, b1]), {E.STEPS_PER_SCAN})[E.STEPS_PER_SCAN]
+        n = ekf._n
+        phi = np.eye(n)
+        phi[: E.NX, : E.NX + E.ND] = top[:, : E.NX + E.ND]
+        gamma_u = np.zeros((n, NU))
+        gamma_u[: E.NX] = top[:, E.NX + E.ND:]
+        H = ekf.H()
+        P = ekf.prior_P
+        S = H @ P @ H.T + np.diag(ekf.r_cont)
+        K = np.linalg.solve(S, H @ P).T
+        # states held at a bound by the projection do not take up an innovation that
+        # pushes them further out: their rows of the gain are projected out
+        at_bound = np.flatnonzero((s <= ekf._lo + 1e-12) | (s >= ekf._hi - 1e-12))
+        if at_bound.size:
+            Pp = ekf.filter.P
+            K = K - Pp[:, at_bound] @ np.linalg.solve(Pp[np.ix_(at_bound, at_bound)], K[at_bound])
+        self._sig = signatures(phi, K, H, S, gamma_u, self._window)
+        self._bank.replay(self._sig)
+        self._since_refresh = 0
+
+    def _checkpoint(self) -> None:
+        every = max(1, self._window // 20)
+        if self.scan % every == 0:
+            f = self._ekf.filter
+            self._checkpoints.append(_Checkpoint(self.scan, self._ekf.step, f.x.copy(), f.P.copy(),
+                                                 self._ekf.config))
+        while self._checkpoints and self._checkpoints[0].scan < self.scan - self._window - 1:
+            self._checkpoints.popleft()
+
+    def _refilter(self) -> None:
+        """Run the filter again under the isolated faults, from the last checkpoint before
+        the earliest onset among them that the history still holds, to now."""
+        first_scan = self.scan - len(self._history) + 1  # the history's first scan
+        earliest = min((f.onset for f in self._faults), default=self.scan)
+        cps = [c for c in self._checkpoints if c.scan < earliest and c.scan >= first_scan - 1]
+        if not cps:
+            return self._rebuild_now()
+        cp = cps[-1]
+        ekf = _resumed(cp.config, cp.s, cp.P, cp.step, cp.config)
+        config = cp.config
+        kept = [c for c in self._checkpoints if c.scan <= cp.scan]
+        self._checkpoints = deque(kept)
+        for t, hist in self._bias_hist.items():  # the replay writes the paths again from its start
+            self._bias_hist[t] = deque(((sc, b) for sc, b in hist if sc <= cp.scan), maxlen=self._window)
+        every = max(1, self._window // 20)
+        for scan_no in range(cp.scan + 1, self.scan + 1):
+            want = _config(self._faults, scan_no)
+            if want != config:
+                ekf = _resumed(want, ekf.filter.x, ekf.filter.P, ekf.step, config, self._faults)
+                config = want
+            if not self._filter_one(ekf, self._history[scan_no - first_scan]):
+                self._ekf = ekf
+                self._restart()
+                return
+            self._record_bias(scan_no, ekf.estimate())
+            if scan_no % every == 0:
+                self._checkpoints.append(_Checkpoint(scan_no, ekf.step, ekf.filter.x.copy(), ekf.filter.P.copy(),
+                                                     config))
+        self._ekf = ekf
+
+    def _rebuild_now(self) -> None:
+        want = _config(self._faults, self.scan)
+        self._ekf = _resumed(want, self._ekf.filter.x, self._ekf.filter.P, self._ekf.step, self._ekf.config,
+                             self._faults)
+
+    # -- tests ------------------------------------------------------------------------------
+    def _freeze_test(self, y: np.ndarray) -> None:
+        yc = y[E._CONT]
+        if self._y_prev is None:
+            self._y_prev = yc
+            return
+        d2 = ((yc - self._y_prev) / _NOISE_STD) ** 2 / 2.0
+        self._y_prev = yc
+        self._diff2[:-1] = self._diff2[1:]
+        self._diff2[-1] = d2
+        # the run of differences each below the chi-square(1) quantile of the same
+        # probability: a frozen reading repeats, from its onset scan, the one before it
+        flat_now = d2 <= self._flat_bound
+        self._flat_since = np.where(flat_now, np.where(self._flat_since < 0, self.scan, self._flat_since), -1)
+
+    def _frozen(self) -> np.ndarray:
+        """Whether each reading's last ``freeze_scans`` differences are all but noise-free."""
+        enough = self.scan > self.settings.freeze_scans
+        return (self._diff2.sum(axis=0) <= self._freeze_bound) & enough
+
+    def evidence(self) -> tuple[Evidence, ...]:
+        """Every hypothesis at the last scan, with its evidence (built when asked)."""
+        if self._last is None:
+            return ()
+        (bias, drift, valve), frozen = self._last
+        now, ev = self.scan, []
+        n = self.settings.freeze_scans
+        # the freeze test's evidence in chi-square units: -2 ln of the probability of
+        # differences this small under the reading's noise (capped: a reading that repeats
+        # itself exactly has probability 0)
+        fz_llr = (np.minimum(-2.0 * chi2.logcdf(self._diff2.sum(axis=0), n), 1e6) if self.scan > n
+                  else np.zeros(NC))
+        y = self._history[-1].y[E._CONT]
+        for j in self._sensor_idx:
+            t = tags.CONTINUOUS[j]
+            for kind, best in ((FaultKind.SENSOR_BIAS, bias), (FaultKind.SENSOR_DRIFT, drift)):
+                ev.append(Evidence(t, kind, float(best.llr[j]), self._onset_h(now - int(best.lag[j])),
+                                   float(best.size[j])))
+            onset = int(self._flat_since[j]) if frozen[j] else now
+            ev.append(Evidence(t, FaultKind.SENSOR_FREEZE, float(fz_llr[j]), self._onset_h(onset), float(y[j])))
+        for j in self._valve_idx:
+            lag = int(valve.lag[j])
+            ev.append(Evidence(tags.XMV.names[j], FaultKind.VALVE_STUCK, float(valve.llr[j]), self._onset_h(now - lag),
+                               float(self._bank.onset_command(lag)[j] + valve.size[j])))
+        return tuple(ev)
+
+    def _decide(self, xmv: np.ndarray, y: np.ndarray) -> None:
+        bests = self._bank.best(self._sig)
+        bias, drift, valve = bests
+        frozen = self._frozen()
+        self._last = (bests, frozen)
+        now = self.scan
+        changed = self._releases(xmv, y, frozen)
+        held_tags = {(f.tag, f.kind.on_valve) for f in self._faults}
+        # a frozen reading is isolated at once: no other hypothesis repeats a value exactly
+        for j in self._sensor_idx:
+            t = tags.CONTINUOUS[j]
+            if frozen[j] and (t, False) not in held_tags:
+                held = float(self._history[-1].y[E._CONT][j])
+                self._faults += (_Fault(t, FaultKind.SENSOR_FREEZE, int(self._flat_since[j]), held, now, 1.0),)
+                changed = True
+        if changed:
+            self._after_change()
+            return
+        # candidates: (llr, tag, kind, onset scan, size), transmitters and valves not held
+        cands: list[tuple[float, str, FaultKind, int, float]] = []
+        for j in self._sensor_idx:
+            t = tags.CONTINUOUS[j]
+            if (t, False) in held_tags:
+                continue
+            for kind, best in ((FaultKind.SENSOR_BIAS, bias), (FaultKind.SENSOR_DRIFT, drift)):
+                cands.append((float(best.llr[j]), t, kind, now - int(best.lag[j]), float(best.size[j])))
+        for j in self._valve_idx:
+            t = tags.XMV.names[j]
+            if (t, True) not in held_tags:
+                lag = int(valve.lag[j])
+                cands.append((float(valve.llr[j]), t, FaultKind.VALVE_STUCK, now - lag,
+                              float(self._bank.onset_command(lag)[j] + valve.size[j])))
+        if not cands:
+            return
+        cands.sort(key=lambda c: -c[0])
+        llr, t, kind, onset, size = cands[0]
+        key = (t, kind)
+        if llr < self._lambda:
+            self._streak = (None, 0)
+            return
+        count = self._streak[1] + 1 if self._streak[0] == key else 1
+        self._streak = (key, count)
+        other = next((c[0] for c in cands if (c[1], c[2].on_valve) != (t, kind.on_valve)), 0.0)
+        if count < self.settings.confirm_scans or llr - other < self._margin:
+            return
+        # equal prior odds over no fault and every hypothesis: the posterior of the leader
+        logits = np.array([0.0] + [c[0] / 2.0 for c in cands])
+        conf = float(np.exp(logits[1] - np.logaddexp.reduce(logits)))
+        step_onset = onset if kind is FaultKind.SENSOR_BIAS else None
+        if kind is not FaultKind.VALVE_STUCK:
+            # a bias and a drift on one transmitter are told apart by the bias state's path
+            # (``_revise_kinds``): the filter takes the fault from the earlier onset of the
+            # two when both are detected, from zero, so that the path shows a step or a ramp
+            twin = next((c for c in cands if c[1] == t and c[2] is not kind and c[2] is not FaultKind.VALVE_STUCK), None)
+            if twin is not None and twin[0] >= self._lambda:
+                if twin[2] is FaultKind.SENSOR_BIAS:
+                    step_onset = twin[3]
+                if twin[3] < onset:
+                    onset, size = twin[3], (0.0 if kind is FaultKind.SENSOR_BIAS else size)
+        self._faults += (_Fault(t, kind, onset, size, now, conf, step_onset),)
+        self._after_change()
+
+    def _releases(self, xmv: np.ndarray, y: np.ndarray, frozen: np.ndarray) -> bool:
+        """Release every isolated fault whose instrument looks sound again."""
+        keep, changed = [], False
+        est = self._ekf.estimate()
+        for f in self._faults:
+            sound = False
+            if f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT):
+                # recalibrated: the reading stepped back by the offset the filter held
+                # just before, a bias of known size on the corrected filter's innovations
+                hist = self._bias_hist.get(f.tag)
+                if hist:
+                    j = tags.CONTINUOUS.index(f.tag)
+                    _llr, lag = self._bank.known_bias(self._sig, j, -hist[-1][1])
+                    before = hist[-1 - min(lag + 1, len(hist) - 1)][1]
+                    llr, _lag = self._bank.known_bias(self._sig, j, -before)
+                    sound = llr >= self._lambda
+            elif f.kind is FaultKind.SENSOR_FREEZE:
+                sound = not frozen[tags.CONTINUOUS.index(f.tag)] and self._flat_since[tags.CONTINUOUS.index(f.tag)] < 0
+            elif f.kind is FaultKind.VALVE_STUCK:
+                llr, _lag = self._bank.freed(self._sig, tags.XMV.index(f.tag), f.size)
+                sound = llr >= self._lambda
+            who = (f.tag, f.kind.on_valve)
+            n = self._release_count.get(who, 0) + 1 if sound else 0
+            self._release_count[who] = n
+            need = 1 if f.kind is FaultKind.SENSOR_FREEZE else self.settings.confirm_scans
+            if sound and n >= need:
+                self._released.append((f, self.scan))
+                self._release_count.pop(who, None)
+                changed = True
+            else:
+                keep.append(f)
+        self._faults = tuple(keep)
+        return changed
+
+    def _after_change(self) -> None:
+        """The filter's assumptions changed: run it again from the new fault's onset (a
+        release changes the filter from now on), recompute the signatures, forget the
+        onsets the old filter's innovations gave."""
+        new = [f for f in self._faults if f.isolated_scan == self.scan]
+        if new:
+            self._refilter()
+        else:
+            self._rebuild_now()
+        self._bank.reset()
+        self._streak = (None, 0)
+        self._refresh()
+
+    # -- times ------------------------------------------------------------------------------
+    def _scan_h(self, scan: int) -> float:
+        """The time at the end of the estimator's scan ``scan``."""
+        return (self._ekf.step - (self.scan - scan) * E.STEPS_PER_SCAN) * STEP_H
+
+    def _onset_h(self, scan: int) -> float:
+        """A fault entering at scan ``scan`` took effect from that scan's start."""
+        return round(self._scan_h(scan) - E.SCAN_H, 6)

@@ -1,0 +1,231 @@
+"""Generalized likelihood ratio tests for instrument and valve faults on the EKF's innovations.
+
+The method is Willsky and Jones' GLR for abrupt changes in a Kalman filter's innovations
+(A. S. Willsky and H. L. Jones, "A generalized likelihood ratio approach to the detection
+and estimation of jumps in linear systems", IEEE Trans. Automatic Control 21(1), 108-112,
+1976; M. Basseville and I. Nikiforov, *Detection of Abrupt Changes*, 1993, section 7.2):
+a fault of known shape and unknown size entering at an unknown scan leaves a signature in
+the filter's innovations that the filter's own gains determine, so the innovations are
+matched against every signature at every candidate onset of a sliding window.
+
+Signatures. With the filter's state error e = x - x_hat (before the update) and the
+innovation gamma = H e + f + v, a measurement offset f on tag j and an input deviation
+du on valve j propagate as
+
+    gamma_l = H e_l + f_l,      e_(l+1) = Phi (e_l - K gamma_l) + Gamma du_(l+1),
+
+for the scan transition Phi, the filter's gain K and the scan's input matrix Gamma, all
+from the CasADi model's Jacobians at the filter's current estimate. A closed regulatory
+loop does not enter: the plant and the filter see the same commands, so only the error
+dynamics of the filter carry the fault. The impulse responses (a unit offset on one
+scan, a unit input deviation on one scan) are computed for M lags with the matrices of
+one scan held (the filter's gain and innovation covariance vary by well under 1 % from
+scan to scan at an operating point; docs/estimation.md, "Fault isolation"), and
+refreshed every ``refresh_scans`` scans and after every change of the filter.
+
+* a bias of size b from onset theta: gamma_l = b * (step response at lag l);
+* a drift of rate r per hour: gamma_l = r * SCAN_H * (ramp response at lag l);
+* a valve stuck at c from theta: du_i = c - u_i (the command the filter uses), so
+  gamma_l = a * (valve step response) - rho_l(theta), with a = c - u_theta free and
+  rho_l the known response to the command's moves since onset.
+
+Test. The innovations are whitened by the innovation covariance's Cholesky factor; for
+each hypothesis and onset the log-likelihood ratio against no fault, maximized over the
+size, is d^2 / C for the linear hypotheses (d the correlation of whitened innovations and
+signature, C the signature's energy) and (B^2 / A) - 2 N - R for the stuck valve (the
+known part subtracted). Accumulators are kept per lag and shifted each scan, so a scan
+costs a few small contractions, independent of the filter's size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_triangular
+
+from estimation.ekf import SCAN_H
+
+
+@dataclass(frozen=True)
+class Signatures:
+    """Whitened innovation signatures of every hypothesis for lags 0..M-1 (M = window).
+
+    ``linear``: the step responses of a unit bias (m columns), a unit drift per hour (m)
+    and a unit input deviation on each valve (nu), lag by lag, arranged (M, m, 2m + nu);
+    ``energy``: their cumulative energy up to each lag (M, 2m + nu); for each valve,
+    G[a, b] = sum_(s <= min(a, b)) V_(a-s) . V_(b-s) over its step response V, what the
+    stuck-valve test needs of a command that moved after onset: ``valve_gram_lower`` its
+    strictly lower triangle (nu, M, M), ``valve_gram_diag`` its diagonal (M, nu)."""
+
+    chol: np.ndarray  # lower Cholesky factor L of the innovation covariance
+    linear: np.ndarray
+    energy: np.ndarray
+    valve_gram_lower: np.ndarray
+    valve_gram_diag: np.ndarray
+
+    @property
+    def window(self) -> int:
+        return self.linear.shape[0]
+
+    def whiten(self, gamma: np.ndarray) -> np.ndarray:
+        return solve_triangular(self.chol, gamma, lower=True, check_finite=False)
+
+
+def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gamma_u: np.ndarray,
+               window: int) -> Signatures:
+    """The signatures of the filter (Phi, K, H, S) and the scan's input matrix Gamma (n, nu).
+
+    The filter's error dynamics A = Phi (I - K H); a unit offset on tag j at lag 0 shows
+    as e_j in that scan's innovation and enters the state error as -Phi K e_j; a unit input
+    deviation over one scan enters as Gamma's column."""
+    m, nu = H.shape[0], gamma_u.shape[1]
+    L = np.linalg.cholesky(S)
+    phik = phi @ K
+    A = phi - phik @ H
+    impulse = np.empty((window, m, m + nu))  # sensor offsets, then valve inputs
+    e = np.hstack([-phik, gamma_u])
+    impulse[0, :, :m] = np.eye(m)
+    impulse[0, :, m:] = H @ gamma_u
+    e[:, m:] = A @ gamma_u
+    for lag in range(1, window):
+        impulse[lag] = H @ e
+        e = A @ e
+    w = solve_triangular(L, impulse.transpose(1, 0, 2).reshape(m, -1), lower=True).reshape(m, window, m + nu)
+    w = w.transpose(1, 0, 2)
+    step = np.cumsum(w, axis=0)  # bias (m) and valve (nu) step responses
+    bias, valve = step[:, :, :m], step[:, :, m:]
+    # a drift's offset at lag l is l * SCAN_H (zero at onset, as the fault layer's ramp)
+    drift = np.zeros_like(bias)
+    drift[1:] = np.cumsum(bias[:-1], axis=0) * SCAN_H
+    linear = np.concatenate([bias, drift, valve], axis=2)  # (M, m, 2m + nu)
+    energy = np.cumsum(np.einsum("lij,lij->lj", linear, linear), axis=0)
+    gram = np.einsum("aij,bij->jab", valve, valve)  # V_a . V_b for each valve
+    for a in range(1, window):  # G[a, b] = V_a . V_b + G[a-1, b-1]
+        gram[:, a, 1:] += gram[:, a - 1, :-1]
+    return Signatures(L, np.ascontiguousarray(linear), energy, np.tril(gram, -1),
+                      np.ascontiguousarray(np.einsum("jaa->aj", gram)))
+
+
+@dataclass(frozen=True)
+class Best:
+    """The best onset of one hypothesis: its log-likelihood ratio, lag (scans since the
+    onset) and the fitted size (offset, rate per hour, or the stuck valve's a = c - u_theta)."""
+
+    llr: np.ndarray  # (hypotheses,)
+    lag: np.ndarray
+    size: np.ndarray
+
+
+class GlrBank:
+    """Running GLR statistics of every hypothesis at every onset of the window.
+
+    Index l of each accumulator is the onset l scans ago (l = 0: this scan). ``step``
+    shifts the correlations of the innovations with the step responses by one scan and
+    adds the new innovation's; the stuck valve's terms in the commands' moves since onset
+    are quadratic forms in those moves (``Signatures.valve_gram``), evaluated afresh each
+    scan. ``replay`` recomputes the correlations from the window's innovations under new
+    signatures (a refresh), so that no statistic mixes two linearizations."""
+
+    def __init__(self, m: int, nu: int, window: int) -> None:
+        self.m, self.nu, self.window = m, nu, window
+        self.scans = 0  # scans seen since the bank was (re)started: no onset older than that
+        self._d = np.zeros((window, 2 * m + nu))  # correlations: bias, drift, valve step
+        self._u = np.zeros((window, nu))  # commands: u[l] of the scan l ago, the onset's own for onset l
+        self._eps = np.zeros((window, m))  # whitened innovations, newest first
+        self._valve: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def reset(self) -> None:
+        """Forget every onset (after the filter changed: earlier innovations belong to
+        another filter)."""
+        self.__init__(self.m, self.nu, self.window)
+
+    def step(self, sig: Signatures, eps: np.ndarray, u: np.ndarray) -> None:
+        """One scan: ``eps`` the whitened innovation, ``u`` the command the filter used."""
+        for acc in (self._d, self._u, self._eps):
+            acc[1:] = acc[:-1]
+            acc[0] = 0.0
+        self._u[0] = u
+        self._eps[0] = eps
+        self.scans = min(self.scans + 1, self.window)
+        n = self.scans
+        self._d[:n] += eps @ sig.linear[:n]
+        self._valve = None
+
+    def replay(self, sig: Signatures) -> None:
+        """Recompute the correlations from the stored innovations under ``sig``: the onset
+        l scans ago has seen eps[l - i] at lag i."""
+        n = self.scans
+        d = np.zeros_like(self._d)
+        for i in range(n):
+            d[i:n] += self._eps[: n - i] @ sig.linear[i]
+        self._d = d
+        self._valve = None
+
+    def _valve_terms(self, sig: Signatures) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For every valve and onset l scans ago, with the command's moves after onset
+        D_a = u_a - u_(a+1) (a < l): N = sum D_a Bs_a (the moves' response against the
+        innovations), Br = sum G[l, a] D_a (against the step from onset) and
+        R = sum_(a, b < l) D_a D_b G[a, b] (its energy)."""
+        if self._valve is None:
+            n, m = self.scans, self.m
+            moves = np.zeros((n, self.nu))
+            moves[: n - 1] = self._u[: n - 1] - self._u[1:n]
+            t = np.empty((n, self.nu))  # sum_(b < a) G[a, b] D_b
+            for j in range(self.nu):
+                np.matmul(sig.valve_gram_lower[j, :n, :n], moves[:, j], out=t[:, j])
+            bs = self._d[:n, 2 * m:]
+            diag = sig.valve_gram_diag[:n]
+            excl = lambda x: np.concatenate([np.zeros((1, self.nu)), np.cumsum(x, axis=0)[:-1]])  # noqa: E731
+            self._valve = (excl(moves * bs), t, excl(moves * (diag * moves + 2.0 * t)))
+        return self._valve
+
+    def best(self, sig: Signatures) -> tuple[Best, Best, Best]:
+        """The best onset of every bias, drift and stuck-valve hypothesis."""
+        n, m = self.scans, self.m
+        energy = np.maximum(sig.energy[:n], 1e-300)
+        d = self._d[:n]
+        out = [_pick(d[:, :m] ** 2 / energy[:, :m], d[:, :m] / energy[:, :m]),
+               _pick(d[:, m:2 * m] ** 2 / energy[:, m:2 * m], d[:, m:2 * m] / energy[:, m:2 * m])]
+        nn, br, rr = self._valve_terms(sig)
+        a = energy[:, 2 * m:]
+        b = d[:, 2 * m:] + br
+        out.append(_pick(b * b / a - 2.0 * nn - rr, b / a))
+        return tuple(out)
+
+    def freed(self, sig: Signatures, valve: int, held: float) -> tuple[float, int]:
+        """A valve the filter holds at ``held`` has been following its command since some
+        onset: the innovations then carry the response to (u_i - held), known entirely.
+        Returns the best log-likelihood ratio against "still stuck" and its lag."""
+        n = self.scans
+        if n == 0:
+            return 0.0, 0
+        nn, br, rr = self._valve_terms(sig)
+        col = 2 * self.m + valve
+        a = self._u[:n, valve] - held  # u_theta - held at each onset
+        llr = 2.0 * (nn[:, valve] + a * self._d[:n, col]) - (rr[:, valve] + 2.0 * a * br[:, valve]
+                                                              + a * a * sig.energy[:n, col])
+        lag = int(np.argmax(llr))
+        return float(llr[lag]), lag
+
+    def known_bias(self, sig: Signatures, tag: int, size: float) -> tuple[float, int]:
+        """The best log-likelihood ratio, over onsets, of a bias of known ``size`` on
+        measured tag ``tag`` against none (a recalibrated transmitter: the filter's bias
+        state at ``size`` and the reading back to the truth is an offset of -size), and
+        its lag."""
+        n = self.scans
+        if n == 0:
+            return 0.0, 0
+        llr = 2.0 * size * self._d[:n, tag] - size * size * sig.energy[:n, tag]
+        lag = int(np.argmax(llr))
+        return float(llr[lag]), lag
+
+    def onset_command(self, lag: int) -> np.ndarray:
+        """The commands at the onset ``lag`` scans ago."""
+        return self._u[lag].copy()
+
+
+def _pick(llr: np.ndarray, size: np.ndarray) -> Best:
+    lag = np.argmax(llr, axis=0)
+    cols = np.arange(llr.shape[1])
+    return Best(llr[lag, cols], lag, size[lag, cols])
