@@ -22,7 +22,9 @@ def _cmd_describe(args: argparse.Namespace) -> int:
     """Part B of the prompt, generated from the plant configuration."""
     from asm.prompt import describe_json, part_b_document, part_b_text
 
-    print(describe_json() if args.json else part_b_text(part_b_document()), end="" if not args.json else "\n")
+    health = args.instrument_health
+    print(describe_json(instrument_health=health) if args.json else part_b_text(part_b_document(instrument_health=health)),
+          end="" if not args.json else "\n")
     return 0
 
 
@@ -140,6 +142,8 @@ def register(sub) -> None:
     bench.set_defaults(func=_cmd_asm_bench)
     desc = sub.add_parser("describe", help="print Part B of the prompt (the process description)")
     desc.add_argument("--json", action="store_true")
+    desc.add_argument("--instrument-health", action="store_true",
+                      help="Part B as the fdi configurations see it (the summary's instrument_health field described)")
     desc.set_defaults(func=_cmd_describe)
     freeze = sub.add_parser("prompt-freeze", help="record Part A's hash after a reviewed change")
     freeze.set_defaults(func=_cmd_prompt_freeze)

@@ -30,6 +30,7 @@ from asm.transcript import Transcript
 from asm.validator import (Recheck, ValidatorMode, ValidatorSettings, ValidatorState, deviated, is_reversion,
                            plan_recheck, validate)
 from estimation.ekf import Estimate, PlantEKF, filter_record
+from estimation.fdi import FdiEstimator, FdiSettings, IsolatedFault
 from estimation.residuals import GUARD_H, WINDOW_H, ResidualMonitor
 from estimation.whatif import Outcome, shadow_loop, state_from_estimate
 from tep_casadi import tags
@@ -63,6 +64,10 @@ class ShadowSource(Protocol):
 
     def held_faults(self) -> HeldFaults:
         """Instrument and valve faults the shadow holds from now on (none: sound)."""
+
+    def instrument_health(self) -> tuple[IsolatedFault, ...]:
+        """The faults the operator's estimator has isolated, for the summary (none: it
+        isolates nothing, or doubts no instrument)."""
 
 
 class EstimatedStart:
@@ -117,6 +122,54 @@ class EstimatedStart:
         est = self._est
         return HeldFaults(tuple(HeldFault(FaultKind.SENSOR_BIAS, t, b, 0.0) for t, b in est.sensor_bias.items()
                                 if abs(b) > BIAS_FLAG_SIGMAS * est.sensor_bias_std[t]))
+
+    def instrument_health(self) -> tuple[IsolatedFault, ...]:
+        return ()
+
+
+class IsolatingStart:
+    """The operator's start with fault isolation (``estimation.fdi.FdiEstimator``): the
+    EKF's estimate with every isolated transmitter or valve fault taken out of the filter,
+    its inferred disturbances held, and the shadow holding the isolated faults as they
+    stand (``held_faults``), as the oracle holds the true ones. Filters the measured
+    record only; the summary lists what it isolated (``instrument_health``)."""
+
+    def __init__(self, sim: ClosedLoopSimulator, settings: FdiSettings | None = None) -> None:
+        self._fdi = FdiEstimator(settings)
+        self._gas_due, self._product_due = sim.plant.gas_due, sim.plant.product_due
+        self._step, self._y = sim.step, sim.measurement
+        self._xmv = np.array(tags.XMV.base_vector())
+
+    def observe(self, rec: ScanRecord) -> None:
+        self._xmv = rec.xmv[-1].copy()
+        self._step, self._y = int(rec.steps[-1]), rec.y[-1]
+        self._fdi.filter_record(rec.steps, rec.y, rec.xmv, self._gas_due, self._product_due)
+
+    @property
+    def estimator(self) -> FdiEstimator:
+        return self._fdi
+
+    @property
+    def estimate(self) -> Estimate:
+        """The corrected estimate at the last scan observed."""
+        return self._fdi.estimate()
+
+    @property
+    def restarts(self) -> int:
+        return self._fdi.restarts
+
+    def snapshot(self) -> Callable[[], PlantState]:
+        est, step, y, xmv = self._fdi.estimate(), self._step, self._y, self._xmv
+        return lambda: state_from_estimate(est, step, y, xmv)
+
+    def held_disturbances(self) -> np.ndarray:
+        return self._fdi.estimate().disturbance_vector()
+
+    def held_faults(self) -> HeldFaults:
+        return self._fdi.held_faults()
+
+    def instrument_health(self) -> tuple[IsolatedFault, ...]:
+        return self._fdi.isolated()
 
 
 class AttemptEntry(TypedDict, total=False):
@@ -459,7 +512,7 @@ def _loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], settings:
             residuals={f.name: (f.z, f.unit) for f in flags},
             recent_actions=tuple(r for r in (t.recent(now, y) for t in taken) if r is not None),
             held_projection=held, nominal=_nominal(snaps[0], t_win, settings.shadow_step_s), operating_target=operating_target,
-            plan_check=plan))
+            plan_check=plan, instrument_health=source.instrument_health()))
         reasons: tuple[Reason, ...] = ()
         entry: InvocationEntry = {
             "time_h": round(now, 6), "trigger": trigger.value, "summary": summ.document,

@@ -100,11 +100,23 @@ INSTRUMENTS_NOTE = (
     "against the nominal model, in standard deviations), the comparison with the nominal model, readings that "
     "disagree with the rest of the plant, and continuous readings listed as flat-lined in the summary. A loop whose "
     "transmitter reads low can be compensated through its set-point.")
+# Only where the estimate doubts its instruments (the fdi shadow start): what the summary's
+# instrument_health field says and what the shadow already does with it.
+INSTRUMENT_HEALTH_NOTE = (
+    "The estimator tests every continuous transmitter and every valve at each scan. While it holds one as faulty, "
+    "the summary's instrument_health lists it: tag, kind (bias, drift, frozen, stuck), magnitude in its unit (a "
+    "bias's offset; a drift's rate per hour, with its offset now; a frozen reading's value; a stuck valve's position "
+    "in %), since_h (the estimated onset) and confidence (the posterior probability of that finding). The estimate, "
+    "the what-if tool and the validator's shadow already account for it: the shadow's loops read that transmitter as "
+    "it reads, and a stuck valve stays where it is. The entry disappears when the evidence says the instrument has "
+    "recovered.")
 
 
 def part_b_document(configuration: Configuration = BASELINE,
-                    validator: ValidatorSettings = ValidatorSettings()) -> dict:
-    """Part B as data (``tep-asm describe --json``); ``part_b_text`` renders it."""
+                    validator: ValidatorSettings = ValidatorSettings(), instrument_health: bool = False) -> dict:
+    """Part B as data (``tep-asm describe --json``); ``part_b_text`` renders it.
+    ``instrument_health``: the summary carries the estimator's isolated faults (the fdi
+    shadow start), and Part B says what that field is; without it Part B is as before."""
     procs = procedures()
     return {
         "process": ("Tennessee Eastman process, revised model of Bathelt, Ricker and Jelali (2015): gaseous feeds "
@@ -141,7 +153,7 @@ def part_b_document(configuration: Configuration = BASELINE,
                       "temperature_margin_floor_c": validator.temperature_margin_floor_c,
                       "rejects": "out of range, move above max_move, inside cooldown, budget spent, "
                                  "or predicted to trip or to erode a margin below its floor"},
-        "instruments": INSTRUMENTS_NOTE,
+        "instruments": INSTRUMENTS_NOTE + (" " + INSTRUMENT_HEALTH_NOTE if instrument_health else ""),
         "diagnoses": [d.value for d in Diagnosis],
         "what_if": ("what_if(action): the nominal closed loop from the current estimated state under the action "
                     f"for {validator.horizon_h:g} h; returns within_constraints, time_to_trip_h, trip_reason, "
@@ -192,13 +204,14 @@ class SystemPrompt:
 
 
 @lru_cache(maxsize=4)
-def system_prompt(configuration: Configuration = BASELINE) -> SystemPrompt:
-    """Part A (checked against its freeze) and Part B for ``configuration``."""
+def system_prompt(configuration: Configuration = BASELINE, instrument_health: bool = False) -> SystemPrompt:
+    """Part A (checked against its freeze) and Part B for ``configuration`` (and, with
+    ``instrument_health``, the summary's field of isolated faults)."""
     a = part_a()
-    b = part_b_text(part_b_document(configuration))
+    b = part_b_text(part_b_document(configuration, instrument_health=instrument_health))
     return SystemPrompt(a, b, sha256(a), sha256(b))
 
 
-def describe_json(configuration: Configuration = BASELINE) -> str:
-    doc = part_b_document(configuration)
+def describe_json(configuration: Configuration = BASELINE, instrument_health: bool = False) -> str:
+    doc = part_b_document(configuration, instrument_health=instrument_health)
     return json.dumps({"part_b_sha256": sha256(part_b_text(doc)), **doc}, indent=1)

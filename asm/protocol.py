@@ -34,6 +34,9 @@ class ShadowStart(str, Enum):
 
     EKF = "ekf"  # from the EKF estimate, its inferred disturbances held (the default)
     ORACLE = "oracle"  # from the true plant state, its current disturbance signals held (the benchmark's oracle)
+    # from the EKF estimate with fault isolation (estimation.fdi): the isolated instrument and
+    # valve faults taken out of the filter and held by the shadow as they stand
+    FDI = "fdi"
 
 
 @dataclass(frozen=True)

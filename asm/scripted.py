@@ -2,9 +2,13 @@
 
 Written from generic alarm-response practice, not from the benchmark: shed production on a
 critical pressure, back out a change the plant did not respond to as predicted (when the
-trajectory validator's plan check recommends it), switch on the standing protections when an alarm persists or the
-projection shows a trip if nothing is done, move the
-matching set-point back toward the middle of its band on a level alarm. It sees only the
+trajectory validator's plan check recommends it), compensate a loop whose own transmitter
+the estimator holds as biased or drifting through that loop's set-point, shed production
+when the projection shows a trip while an instrument is held faulty and no compensation is
+left, switch on the standing protections when an alarm persists or the projection shows a
+trip if nothing is done, move the matching set-point back toward the middle of its band on
+a level alarm. The instrument rules read only the summary's instrument_health field, which
+is present only where the estimate isolates faults, so without it the table is as before. It sees only the
 summary (no scenario labels) and names a diagnosis by simple rules. Rules are data,
 tried in order; the first that matches proposes.
 """
@@ -14,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from asm.interface import MAX_MOVE, Diagnosis, Proposal
+from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, Proposal
 from asm.protocol import Reply, Request
 from asm.summary import SummaryDocument
 from tep_casadi import tags
@@ -32,7 +36,13 @@ def _protections(doc: SummaryDocument) -> set[str]:
 
 
 def diagnose(doc: SummaryDocument) -> Diagnosis:
-    """Simple rules: which signal is in alarm, and whether anything is at all."""
+    """Simple rules: an instrument the estimator holds as faulty names itself; otherwise
+    which signal is in alarm, and whether anything is at all."""
+    health = {h["kind"] for h in doc.get("instrument_health", [])}
+    if health:
+        if len(health) > 1 and "stuck" in health:
+            return Diagnosis.COMPOUND_FAULT
+        return Diagnosis.VALVE_STICTION_OR_STUCK if health == {"stuck"} else Diagnosis.SENSOR_FAULT
     active = _alarms(doc)
     tags_in_alarm = {a["tag"] for a in active.values()}
     if not active:
@@ -64,6 +74,49 @@ def _revert_on_plan_deviation(doc: SummaryDocument) -> dict | None:
     plan = doc.get("plan_check")  # trajectory mode only
     if plan is not None and plan.get("recheck") == "revert" and plan.get("revert_action") is not None:
         return dict(plan["revert_action"])
+    return None
+
+
+# A compensation smaller than this share of the set-point's range is not worth a move (one
+# per cent: a quarter of the finest move a search tries, MAX_MOVE / 25).
+COMPENSATION_DEADBAND = 0.01
+
+
+def _compensation(doc: SummaryDocument, entry: dict) -> dict | None:
+    """The move that puts a loop's true variable back on its nominal target while its own
+    transmitter reads ``offset`` off: the loop holds the reading at the set-point, so the
+    true value sits at set-point - offset; a drift's offset is taken half an hour ahead
+    (the cooldown before the next move)."""
+    name = entry["tag"]
+    setpoints = doc.get("controller", {}).get("setpoints", {})
+    if entry["kind"] not in ("bias", "drift") or name not in setpoints or setpoints[name]["value"] is None:
+        return None
+    t = tags.SETPOINTS[name]
+    offset = entry.get("offset", entry["magnitude"]) if entry["kind"] == "drift" else entry["magnitude"]
+    if offset is None:
+        return None
+    if entry["kind"] == "drift":
+        offset += (entry["magnitude"] or 0.0) * COOLDOWN_H
+    current = setpoints[name]["value"]
+    want = min(max(t.base_value + offset, t.range_low), t.range_high)
+    if abs(want - current) <= COMPENSATION_DEADBAND * t.span:
+        return None
+    step = max(-MAX_MOVE[name], min(MAX_MOVE[name], want - current))
+    return {"kind": "setpoint", "setpoint": name, "value": round(current + step, 3)}
+
+
+def _compensate_transmitter(doc: SummaryDocument) -> dict | None:
+    for entry in doc.get("instrument_health", []):
+        action = _compensation(doc, entry)
+        if action is not None:
+            return action
+    return None
+
+
+def _shed_on_projected_trip_with_held_fault(doc: SummaryDocument) -> dict | None:
+    held = doc.get("projection_if_held") or {}
+    if doc.get("instrument_health") and not held.get("within_constraints", True):
+        return {"kind": "procedure", "procedure": "staged_cut_25"}
     return None
 
 
@@ -101,6 +154,12 @@ RULES: tuple[Rule, ...] = (
     Rule("revert_on_plan_deviation",
          "the plant did not respond to the last move as predicted and holding is predicted worse than backing "
          "it out: back it out", _revert_on_plan_deviation),
+    Rule("compensate_transmitter",
+         "a loop's own transmitter is held biased or drifting: move its set-point by the offset, so that the true "
+         "variable returns to its nominal target", _compensate_transmitter),
+    Rule("shed_on_projected_trip_with_held_fault",
+         "an instrument is held faulty and the projection still trips: reduce throughput in stages",
+         _shed_on_projected_trip_with_held_fault),
     Rule("protections_on_sustained_alarm",
          "a persisting alarm, or a trip projected if held: switch on the standing protections",
          _protections_on_sustained_alarm),

@@ -21,8 +21,10 @@ from pydantic import ConfigDict, with_config
 
 from asm.alarms import ALARM, AlarmState
 from asm.validator import Recheck
+from estimation.fdi import IsolatedFault
 from estimation.whatif import Outcome
 from tep_casadi import tags
+from tep_casadi.faults import FaultKind
 
 TOKEN_BUDGET = 900
 TREND_WINDOW_H = 1.0
@@ -142,6 +144,7 @@ class SummaryInputs:
     nominal: np.ndarray | None = None  # nominal-model XMEAS over the same window, (n, 41)
     operating_target: bool = True  # off for the paper's Table 2 ablation
     plan_check: PlanCheck | None = None  # trajectory mode only, when a commitment stands
+    instrument_health: tuple[IsolatedFault, ...] = ()  # what the estimator's fault isolation holds
 
 
 # --- the document: one typed shape for its producer (``build``) and its readers (the
@@ -222,6 +225,22 @@ class PlanCheckEntry(TypedDict):
 
 
 @with_config(_STRICT)
+class InstrumentHealthEntry(TypedDict):
+    """One instrument the estimator has isolated as faulty: ``magnitude`` is a bias's offset,
+    a drift's rate per hour (``offset``: where it stands now), a frozen reading's value or a
+    stuck valve's position, in ``unit``; ``since_h`` the estimated onset; ``confidence``
+    the posterior probability of the isolation."""
+
+    tag: str
+    kind: str  # "bias" | "drift" | "frozen" | "stuck"
+    magnitude: float | None
+    unit: str
+    since_h: float | None
+    confidence: float | None
+    offset: NotRequired[float | None]
+
+
+@with_config(_STRICT)
 class ResidualEntry(TypedDict):
     z: float | None
     unit: str
@@ -248,6 +267,7 @@ class SummaryDocument(TypedDict):
     time_h: float | None
     active_alarms: list[ActiveAlarm]
     constraint_margins: dict[str, ConstraintMargin]
+    instrument_health: NotRequired[list[InstrumentHealthEntry]]  # only while the estimator holds a fault
     operating_target: NotRequired[OperatingTarget]
     controller: NotRequired[ControllerStatus]
     recent_actions: NotRequired[list[RecentActionEntry]]
@@ -282,6 +302,21 @@ def flat_lined(inp: SummaryInputs) -> list[str]:
     return [n for n in CONTINUOUS if np.ptp(_col(inp, n)[recent]) == 0.0]
 
 
+# the estimator's words for what it isolated (not the fault layer's names)
+HEALTH_KINDS = {FaultKind.SENSOR_BIAS: "bias", FaultKind.SENSOR_DRIFT: "drift", FaultKind.SENSOR_FREEZE: "frozen",
+                FaultKind.VALVE_STUCK: "stuck"}
+
+
+def _health(f: IsolatedFault) -> dict:
+    unit = tags.XMV[f.tag].unit if f.kind.on_valve else tags.XMEAS[f.tag].unit
+    entry = {"tag": f.tag, "kind": HEALTH_KINDS[f.kind], "magnitude": _round(f.magnitude),
+             "unit": f"{unit}/h" if f.kind is FaultKind.SENSOR_DRIFT else unit, "since_h": _round(f.onset_h, 4),
+             "confidence": _round(f.confidence, 3)}
+    if f.kind is FaultKind.SENSOR_DRIFT:
+        entry["offset"] = _round(f.offset)
+    return entry
+
+
 def _fields(inp: SummaryInputs) -> dict[Tier, dict]:
     now = float(inp.time_h[-1])
     win = inp.time_h >= now - TREND_WINDOW_H
@@ -301,6 +336,8 @@ def _fields(inp: SummaryInputs) -> dict[Tier, dict]:
                            "age_h": _round(age, 3)} for a, age in alarms],
         "constraint_margins": margins,
     }
+    if inp.instrument_health:  # absent while nothing is isolated: such a summary is as it always was
+        out[Tier.ALARMS_AND_MARGINS]["instrument_health"] = [_health(f) for f in inp.instrument_health]
     if inp.operating_target:
         delivered_rate = float(np.nanmean(_col(inp, "stripper_underflow")[win]))
         delivered_g = float(np.nanmean(_col(inp, "product_g")[win]))

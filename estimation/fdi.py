@@ -54,6 +54,12 @@ _NOISE_STD = np.array([k.XMEAS_NOISE_STD[tags.XMEAS.index(t)] for t in tags.CONT
 # A de-weighted (frozen) transmitter's variance is its noise variance times this: its gain
 # in the filter is then below 1e-10 of a sound one's.
 DEWEIGHT = 1e12
+# The validation gate (Bar-Shalom and Fortmann, *Tracking and Data Association*, 1988, 2.3):
+# a reading whose innovation is this many predicted standard deviations from the model's
+# prediction (two-sided probability 1.2e-15 under the model) does not update the filter at
+# that scan; it is evidence for the tests, not news about the plant. Without it one reading
+# several hundred standard deviations off drags the state out of the model's domain.
+GATE_SIGMAS = 8.0
 
 
 @dataclass(frozen=True)
@@ -191,6 +197,7 @@ class _Fault:
     isolated_scan: int
     confidence: float
     step_onset: int | None = None  # a transmitter's: where a step would start (the bias GLR's onset)
+    ramp_onset: int | None = None  # and where a ramp would (the drift GLR's)
 
 
 @dataclass(frozen=True)
@@ -222,6 +229,7 @@ class _FaultAwareEKF(E.PlantEKF):
         self._deweight = np.array([tags.CONTINUOUS.index(t) for t in config.deweighted], dtype=int)
         self._stuck = [(tags.XMV.index(t), c) for t, c in config.stuck]
         self.innovation = np.zeros(NC)
+        self.gated = np.zeros(NC, dtype=bool)
         self.prior_P = self.filter.P
         self.hc = np.zeros((NC, E.NX + E.ND))
         self.r_cont = E._NOISE_VAR[E._CONT].copy()
@@ -238,6 +246,14 @@ class _FaultAwareEKF(E.PlantEKF):
     def _observed(self, resid, r, hc) -> None:
         if self._deweight.size:
             r[self._deweight] *= DEWEIGHT
+        P = self.filter.P
+        nxd = E.NX + E.ND
+        spread = np.einsum("ij,jk,ik->i", hc, P[:nxd, :nxd], hc) + r[:NC]
+        if self._bias_cols.size:
+            spread[self._bias_rows] += P[self._bias_cols, self._bias_cols]
+        self.gated = np.abs(resid[:NC]) > GATE_SIGMAS * np.sqrt(spread)
+        if self.gated.any():
+            r[:NC][self.gated] *= DEWEIGHT
         self.innovation = resid[:NC].copy()
         self.r_cont = r[:NC].copy()
         self.prior_P = self.filter.P
@@ -258,9 +274,13 @@ def _valve_rhs_jacobian() -> np.ndarray:
 
 def _bias_start(f: _Fault) -> tuple[float, float]:
     """A new bias state's value and standard deviation at the fault's onset: the GLR's
-    bias (zero for a drift, whose offset starts at zero), the filter's prior spread."""
-    return (f.size if f.kind is FaultKind.SENSOR_BIAS else 0.0,
-            E.BIAS_INITIAL_STD_SPAN_FRACTION * tags.XMEAS[f.tag].span)
+    bias (zero for a drift, whose offset starts at zero) with a spread as large as the
+    bias itself (the GLR's size comes from the linearized signature; the filter then
+    finds the bias from the first reading), at least the filter's prior spread."""
+    prior = E.BIAS_INITIAL_STD_SPAN_FRACTION * tags.XMEAS[f.tag].span
+    if f.kind is FaultKind.SENSOR_BIAS:
+        return f.size, max(prior, abs(f.size))
+    return 0.0, prior
 
 
 def _resumed(config: _Config, s: np.ndarray, P: np.ndarray, step: int, old: _Config,
@@ -390,7 +410,8 @@ class FdiEstimator:
         if hist is None or len(hist) < 10:
             return None
         scans, b = np.array([h[0] for h in hist], float), np.array([h[1] for h in hist])
-        tau = (scans - f.onset + 1) * E.SCAN_H  # the drift's offset at a scan's end
+        ramp_from = f.onset if f.ramp_onset is None else f.ramp_onset
+        tau = (scans - ramp_from + 1) * E.SCAN_H  # the drift's offset at a scan's end
         rate = float(tau @ b / (tau @ tau))
         # a bias: zero before its step, a constant from it
         after = scans >= (f.onset if f.step_onset is None else f.step_onset)
@@ -656,17 +677,17 @@ class FdiEstimator:
         logits = np.array([0.0] + [c[0] / 2.0 for c in cands])
         conf = float(np.exp(logits[1] - np.logaddexp.reduce(logits)))
         step_onset = onset if kind is FaultKind.SENSOR_BIAS else None
+        ramp_onset = onset if kind is FaultKind.SENSOR_DRIFT else None
         if kind is not FaultKind.VALVE_STUCK:
-            # a bias and a drift on one transmitter are told apart by the bias state's path
-            # (``_revise_kinds``): the filter takes the fault from the earlier onset of the
-            # two when both are detected, from zero, so that the path shows a step or a ramp
+            # a bias and a drift on one transmitter take one bias state and are told apart
+            # by its path (``_revise_kinds``): each kind's own onset, where both are detected
             twin = next((c for c in cands if c[1] == t and c[2] is not kind and c[2] is not FaultKind.VALVE_STUCK), None)
             if twin is not None and twin[0] >= self._lambda:
                 if twin[2] is FaultKind.SENSOR_BIAS:
                     step_onset = twin[3]
-                if twin[3] < onset:
-                    onset, size = twin[3], (0.0 if kind is FaultKind.SENSOR_BIAS else size)
-        self._faults += (_Fault(t, kind, onset, size, now, conf, step_onset),)
+                else:
+                    ramp_onset = twin[3]
+        self._faults += (_Fault(t, kind, onset, size, now, conf, step_onset, ramp_onset),)
         self._after_change()
 
     def _releases(self, xmv: np.ndarray, y: np.ndarray, frozen: np.ndarray) -> bool:

@@ -122,6 +122,11 @@ BUILT_IN: tuple[Config, ...] = (
            bias_tags=BIAS_TAGS),
     Config("search-bias", Regulatory.BASELINE, Supervision.SEARCH, ValidatorMode.FULL, ShadowStart.EKF,
            bias_tags=BIAS_TAGS),
+    # the same two with the estimate that doubts every instrument (estimation.fdi): every
+    # continuous transmitter and every valve tested at every scan, the isolated faults taken
+    # out of the filter and held by the shadow, the summary's instrument_health field
+    _scripted("scripted-fdi", ValidatorMode.FULL, ShadowStart.FDI),
+    Config("search-fdi", Regulatory.BASELINE, Supervision.SEARCH, ValidatorMode.FULL, ShadowStart.FDI),
     # the trajectory-level validator (docs/asm.md, "Trajectory-level verification") under
     # both non-language supervisors, and the search supervisor's two validator ablations
     _scripted("scripted-trajectory", ValidatorMode.TRAJECTORY, ShadowStart.EKF),

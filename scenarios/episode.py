@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
 from asm.interface import Diagnosis
 from asm.invocation import InvocationPolicy
-from asm.loop import AttemptEntry, EstimatedStart, LoopRun, LoopSession, ShadowSource
+from asm.loop import AttemptEntry, EstimatedStart, IsolatingStart, LoopRun, LoopSession, ShadowSource
 from asm.protocol import Reply, Request, ShadowStart, Supervisor
 from asm.scripted import ScriptedSupervisor
 from asm.search import SearchSupervisor
@@ -228,8 +228,14 @@ class TrueStart:
         """The I/O faults in force now, as they stand (part of the true plant's state)."""
         return self._sim.faults.held_at(self._state.time_h, self._sim.held_values)
 
+    def instrument_health(self) -> tuple:
+        """The oracle isolates nothing: its summary is the operator's, only its shadow starts true."""
+        return ()
+
 
 def _source(start: ShadowStart, sim: ClosedLoopSimulator, bias_tags: tuple[str, ...] = ()) -> ShadowSource:
+    if start is ShadowStart.FDI:
+        return IsolatingStart(sim)
     return EstimatedStart(sim, bias_tags) if start is ShadowStart.EKF else TrueStart(sim)
 
 
@@ -242,10 +248,13 @@ def supervisor_for(config: Config, scenario: Scenario, seed: int, model: ModelOp
         return SearchSupervisor()
     if config.supervision is Supervision.MODEL:
         from asm.llm.supervisor import LLMSupervisor  # the provider SDKs load only for model configurations
+        from asm.prompt import system_prompt
 
         opts = model or ModelOptions()
+        # Part B describes the summary's instrument_health field where the estimate isolates faults
+        prompt = system_prompt(config.regulatory.configuration, config.shadow_start is ShadowStart.FDI)
         return LLMSupervisor(config.model, opts.cache_dir, opts.cache_mode(), opts.replicate,
-                             f"{scenario.id}_seed{seed}")
+                             f"{scenario.id}_seed{seed}", prompt=prompt)
     raise CampaignError(f"configuration {config.name} has no supervisor")
 
 

@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError, WithJs
 
 from asm.interface import ACTION_BUDGET, WHAT_IF_CALLS, Diagnosis
 from asm.prompt import part_a, part_b_document, part_b_text
-from asm.protocol import Reply
+from asm.protocol import Reply, ShadowStart
 from tep_casadi.files import atomic_write
 from tep_casadi.regulatory.actions import Action
 
@@ -146,6 +146,7 @@ class SupervisoryTask:
         self._session = EpisodeSession(scenario, seed, config, horizon_h)
         self._out = out
         self._configuration = config.regulatory.configuration
+        self._instrument_health = config.shadow_start is ShadowStart.FDI
         self._lock = threading.Lock()
         self.client = ClientRecord()
         self._invocation = 1 if self._session.request is not None else 0
@@ -165,7 +166,7 @@ class SupervisoryTask:
                               document=json.loads(req.summary.json()))
 
     def describe(self) -> str:
-        return part_b_text(part_b_document(self._configuration))
+        return part_b_text(part_b_document(self._configuration, instrument_health=self._instrument_health))
 
     def what_if(self, action: Any) -> WhatIfOut:
         with self._lock:

@@ -101,6 +101,9 @@ class Watch:
     def held_faults(self) -> HeldFaults:
         return self.inner.held_faults()
 
+    def instrument_health(self) -> tuple:
+        return self.inner.instrument_health()
+
     def held_disturbances(self) -> np.ndarray | None:
         sim, truth = self._sim, TrueStart(self._sim)
         (t0, p0), (t1, p1) = (self._pressure[0], self._pressure[-1]) if self._pressure else ((0.0, 0.0), (1.0, 0.0))
