@@ -143,7 +143,7 @@ class IsolatingStart:
     def observe(self, rec: ScanRecord) -> None:
         self._xmv = rec.xmv[-1].copy()
         self._step, self._y = int(rec.steps[-1]), rec.y[-1]
-        self._fdi.filter_record(rec.steps, rec.y, rec.xmv, self._gas_due, self._product_due)
+        self._fdi.filter_record(rec.steps, rec.y, rec.xmv, self._gas_due, self._product_due, rec.diagnostics)
 
     @property
     def estimator(self) -> FdiEstimator:

@@ -76,6 +76,38 @@ ESTIMATED_DISTURBANCES: tuple[EstimatedDisturbance, ...] = (
     EstimatedDisturbance("walk_reactor_heat_transfer", -0.5, 1.0, 0.05, 0.02),
 )
 _DISTURBANCE_NAMES = tuple(spec.signal for spec in ESTIMATED_DISTURBANCES)
+
+
+def _walk_model(signal: str) -> EstimatedDisturbance:
+    """A random-walk model for a disturbance channel the default filter does not
+    estimate, from the kernel's own process (teinit's "Data of Disturbance Processes",
+    tep_casadi.disturbances.WALKS): a new spline knot every hzero h (+- hspan), drawn
+    uniformly within +- sspan of szero (pulses of up to 1 for the heat-transfer and flow
+    unknowns), so the value changes by sspan sqrt(2/3) per knot: a walk of sspan
+    sqrt(2 / (3 hzero)) per sqrt(h). The IDV step channels take the step-loss channels'
+    walk (0.3 per sqrt(h), a step of 1 within about an hour). Bounds: the physical ones
+    (a valve's full-scale flow and the step channels' magnitudes are not negative)."""
+    from tep_casadi.disturbances import WALKS
+
+    i = tags.DISTURBANCE_SIGNALS.names.index(signal)
+    if i >= len(WALKS):  # an IDV step channel, 0 to 1
+        return EstimatedDisturbance(signal, 0.0, 1.0, 0.3, 0.05)
+    w = WALKS[i]
+    span = w.sspan if w.sspan > 0 else 1.0  # the pulse processes' magnitude
+    walk = span * np.sqrt(2.0 / (3.0 * w.hzero))
+    low = 0.0 if "valve_range" in signal else -np.inf
+    return EstimatedDisturbance(signal, low, np.inf, float(walk), float(walk * 0.1))  # prior: a tenth of an hour's walk
+
+
+def disturbance_model(signal: str) -> EstimatedDisturbance:
+    """The filter's model of one disturbance channel: the default filter's own where it
+    estimates it, otherwise the kernel-derived walk (``_walk_model``)."""
+    for spec in ESTIMATED_DISTURBANCES:
+        if spec.signal == signal:
+            return spec
+    if signal not in tags.DISTURBANCE_SIGNALS.names:
+        raise ValueError(f"{signal!r} is not a disturbance signal (tags.DISTURBANCE_SIGNALS)")
+    return _walk_model(signal)
 NX = len(tags.STATES)
 ND = len(ESTIMATED_DISTURBANCES)
 NA = len(tags.ANALYZED)
@@ -175,17 +207,81 @@ def _scan() -> BufferedFunction:
     return BufferedFunction(cached_function("ekf_scan", _scan_function, sources=(__file__,)))
 
 
-def _bounds(nb: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of the augmented state with ``nb`` bias states (last, unbounded)."""
-    lo, hi = np.full(N + nb, -np.inf), np.full(N + nb, np.inf)
+NW = len(tags.DISTURBANCE_SIGNALS)
+_W_BASE = np.array(tags.DISTURBANCE_SIGNALS.base_vector())
+
+
+def _w_whole(w):
+    """The disturbance signal vector is the estimated vector itself (every channel)."""
+    return w
+
+
+def _scan_whole_function() -> ca.Function:
+    f = build()
+    x, w, u = ca.SX.sym("x", NX), ca.SX.sym("w", NW), ca.SX.sym("u", len(tags.XMV))
+    step = ca.Function("ekf_step_w", [x, w, u], [ca.densify(f.rk4(x, u, w, w, w))], ["x", "w", "u"], ["x_next"])
+    return step.mapaccum("ekf_scan_w", STEPS_PER_SCAN, 1)
+
+
+def _outputs_whole_function() -> ca.Function:
+    f = build()
+    x, w = ca.SX.sym("x", NX), ca.SX.sym("w", NW)
+    y, _ = f.outputs(x, w)
+    return ca.Function("ekf_outputs_w", [x, w], [ca.densify(y), ca.densify(ca.jacobian(y, ca.vertcat(x, w)))],
+                       ["x", "w"], ["y", "jac"])
+
+
+@lru_cache(maxsize=1)
+def _scan_whole() -> BufferedFunction:
+    return BufferedFunction(cached_function("ekf_scan_w", _scan_whole_function, sources=(__file__,)))
+
+
+@lru_cache(maxsize=1)
+def _outputs_whole() -> BufferedFunction:
+    return BufferedFunction(cached_function("ekf_outputs_w", _outputs_whole_function, sources=(__file__,)))
+
+
+class _FullChannels:
+    """The filter's functions for any set of estimated channels: the compiled scan,
+    outputs and stage Jacobians of the whole disturbance vector (every channel an input),
+    called with the set's estimates in place of their base values, their Jacobians cut to
+    the plant states and the set's columns. Compiled once for every set."""
+
+    def __init__(self, channels: tuple[str, ...]) -> None:
+        self._idx = np.array([tags.DISTURBANCE_SIGNALS.index(c) for c in channels], dtype=int)
+        self._cols = np.concatenate([np.arange(NX), NX + self._idx])
+        self._stage = C.stage_jacobians(NX, NW, len(tags.XMV), _w_whole)
+
+    def _w(self, d: np.ndarray) -> np.ndarray:
+        w = _W_BASE.copy()
+        w[self._idx] = d
+        return w
+
+    def scan(self, x, d, u):
+        return _scan_whole()(x, self._w(d), u)
+
+    def outputs(self, x, d):
+        y, jac = _outputs_whole()(x, self._w(d))
+        return y, jac[self._cols]  # rows: [x, w] of the whole vector -> the set's
+
+    def stages(self, x, d, u):
+        return (self._stage(x, self._w(d), u)[0][:, self._cols],)
+
+
+def _bounds(nb: int = 0, specs: tuple[EstimatedDisturbance, ...] = ESTIMATED_DISTURBANCES) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the augmented state with disturbance models ``specs`` and ``nb`` bias
+    states (last, unbounded)."""
+    nd = len(specs)
+    n = NX + nd + 2 * NA
+    lo, hi = np.full(n + nb, -np.inf), np.full(n + nb, np.inf)
     for i, t in enumerate(tags.STATES):
         if "holdup" in t.name or "internal_energy" in t.name:
             lo[i] = 0.0
         if t.name.startswith("valve_"):
             lo[i], hi[i] = 0.0, 100.0
-    for i, spec in enumerate(ESTIMATED_DISTURBANCES):
+    for i, spec in enumerate(specs):
         lo[NX + i], hi[NX + i] = spec.low, spec.high
-    lo[NX + ND:N], hi[NX + ND:N] = 0.0, 100.0  # analyzer samples are mol %
+    lo[NX + nd:n], hi[NX + nd:n] = 0.0, 100.0  # analyzer samples are mol %
     return lo, hi
 
 
@@ -259,21 +355,29 @@ class ReferenceEKF:
 
     def __init__(self, x0: np.ndarray | None = None, x0_rel_std: float = 0.02,
                  state_noise_rel_per_sqrt_h: float = 1e-3, bias_tags: tuple[str, ...] = (),
-                 bias0: np.ndarray | None = None) -> None:
+                 bias0: np.ndarray | None = None, channels: tuple[str, ...] | None = None) -> None:
         """``bias_tags``: continuous XMEAS names given a bias state each (module
         docstring); ``bias0``: their initial values (default 0; a restarted filter passes
-        its last estimate)."""
+        its last estimate). ``channels``: the disturbance signals estimated as random
+        walks (default: ``ESTIMATED_DISTURBANCES``; others only in ``PlantEKF``, with the
+        models of ``disturbance_model``)."""
         self.bias_tags, self._bias_rows = bias_positions(bias_tags)
+        self._specs = ESTIMATED_DISTURBANCES if channels is None else tuple(disturbance_model(c) for c in channels)
+        self.channels = tuple(spec.signal for spec in self._specs)
+        if len(set(self.channels)) != len(self.channels):
+            raise ValueError(f"channels: repeated signal in {self.channels}")
+        nd = self._nd = len(self._specs)
+        self._N = NX + nd + 2 * NA
         nb = len(self.bias_tags)
-        self._n = N + nb
-        self._bias_cols = np.arange(N, self._n)
-        self._out, self._scan = _outputs(), _scan()
+        self._n = self._N + nb
+        self._bias_cols = np.arange(self._N, self._n)
+        self._out, self._scan = self._functions()
         x0 = np.array(k.INITIAL_STATE if x0 is None else x0, float)
-        d0 = np.array([tags.DISTURBANCE_SIGNALS[s.signal].base_value for s in ESTIMATED_DISTURBANCES])
+        d0 = np.array([tags.DISTURBANCE_SIGNALS[s.signal].base_value for s in self._specs])
         y0 = self._out(x0, d0)[0][0]
         s0 = np.concatenate([x0, d0, y0[_ANALYZED], y0[_ANALYZED]])
         std0 = np.concatenate([
-            _initial_state_std(x0, x0_rel_std), [s.initial_std for s in ESTIMATED_DISTURBANCES],
+            _initial_state_std(x0, x0_rel_std), [s.initial_std for s in self._specs],
             np.sqrt(_NOISE_VAR[_ANALYZED]) * 3, np.sqrt(_NOISE_VAR[_ANALYZED]) * 3])
         span = np.array([tags.XMEAS[t].span for t in self.bias_tags])
         if bias0 is not None and np.size(bias0) != nb:
@@ -286,11 +390,18 @@ class ReferenceEKF:
         self.filter.x = s0.copy()
         self.filter.P = np.diag(std0**2)
         self._q_x = (np.maximum(np.abs(x0), 1e-2) * state_noise_rel_per_sqrt_h) ** 2 * SCAN_H
-        self._q_d = np.array([s.walk_std_per_sqrt_h for s in ESTIMATED_DISTURBANCES]) ** 2 * SCAN_H
+        self._q_d = np.array([s.walk_std_per_sqrt_h for s in self._specs]) ** 2 * SCAN_H
         self._q_b = (BIAS_WALK_SPAN_FRACTION_PER_SQRT_H * span) ** 2 * SCAN_H
-        self._lo, self._hi = _bounds(nb)
+        self._lo, self._hi = _bounds(nb, self._specs)
         self.step = 0
         self.projected = False
+
+    def _functions(self):
+        """The compiled outputs and scan of the default channels (the reference's
+        arithmetic has no other)."""
+        if self.channels != _DISTURBANCE_NAMES:
+            raise ValueError("ReferenceEKF estimates the default disturbance channels only")
+        return _outputs(), _scan()
 
     # -- prediction -----------------------------------------------------------------------
     def predict(self, xmv: np.ndarray, gas_sample_offset: int | None, product_sample_offset: int | None) -> None:
@@ -417,10 +528,11 @@ class ReferenceEKF:
     def estimate(self) -> Estimate:
         s = self.filter.x
         std = np.sqrt(np.clip(np.diag(self.filter.P), 0.0, None))
+        nxd = NX + self._nd
         return Estimate(
             time_h=self.step * STEP_H, x=s[SLICE_X].copy(),
-            disturbances=dict(zip(_DISTURBANCE_NAMES, s[SLICE_D].tolist())),
-            pending_sample=s[SLICE_PENDING].copy(), shown_sample=s[SLICE_SHOWN].copy(),
+            disturbances=dict(zip(self.channels, s[NX:nxd].tolist())),
+            pending_sample=s[nxd:nxd + NA].copy(), shown_sample=s[nxd + NA:self._N].copy(),
             std=std, projected=self.projected,
             sensor_bias=dict(zip(self.bias_tags, s[self._bias_cols].tolist())),
             sensor_bias_std=dict(zip(self.bias_tags, std[self._bias_cols].tolist())),
@@ -439,20 +551,35 @@ class PlantEKF(ReferenceEKF):
 
     def __init__(self, x0: np.ndarray | None = None, x0_rel_std: float = 0.02,
                  state_noise_rel_per_sqrt_h: float = 1e-3, bias_tags: tuple[str, ...] = (),
-                 bias0: np.ndarray | None = None) -> None:
-        super().__init__(x0, x0_rel_std, state_noise_rel_per_sqrt_h, bias_tags, bias0)
-        self._stages = C.stage_jacobians(NX, ND, len(tags.XMV), _w_of)
+                 bias0: np.ndarray | None = None, channels: tuple[str, ...] | None = None) -> None:
+        super().__init__(x0, x0_rel_std, state_noise_rel_per_sqrt_h, bias_tags, bias0, channels)
+        if self.channels == _DISTURBANCE_NAMES:
+            self._stages = C.stage_jacobians(NX, ND, len(tags.XMV), _w_of)
+        else:
+            self._stages = _FullChannels(self.channels).stages
         self._q = np.zeros(self._n)
         self._q[SLICE_X] = self._q_x
-        self._q[SLICE_D] = self._q_d
+        self._q[NX:NX + self._nd] = self._q_d
         self._q[self._bias_cols] = self._q_b
         # disturbances, samples and bias states: identity rows unless a sample is drawn
         self._copy_rows = np.arange(NX, self._n)
+        nxd = NX + self._nd
+        self._shown_at = {key: nxd + NA + v for key, v in _SHOWN.items()}
+
+    def _functions(self):
+        """The compiled outputs and scan: the default channels' own functions (the filter
+        is then computed exactly as before), any other set through the functions of the
+        whole disturbance vector with that set's entries in place."""
+        if self.channels == _DISTURBANCE_NAMES:
+            return _outputs(), _scan()
+        full = _FullChannels(self.channels)
+        return full.outputs, full.scan
 
     def predict(self, xmv: np.ndarray, gas_sample_offset: int | None, product_sample_offset: int | None) -> None:
         """As ``ReferenceEKF.predict``."""
         s, P = self.filter.x, self.filter.P
-        x, d = s[SLICE_X], s[SLICE_D]
+        nxd = NX + self._nd
+        x, d = s[SLICE_X], s[NX:nxd]
         j1 = C.step_jacobian(self._stages(x, d, xmv)[0], NX)  # (50, 59)
         sampled = [(o, g) for o, g in ((gas_sample_offset, _GAS), (product_sample_offset, _PRODUCT)) if o]
         powers = C.top_rows_power(j1, {STEPS_PER_SCAN} | {o for o, _ in sampled})
@@ -466,7 +593,7 @@ class PlantEKF(ReferenceEKF):
             lin, lin_rows, src = [powers[STEPS_PER_SCAN]], [_X_ROWS], np.arange(self._n)
             for offset, group in sampled:
                 y_j, h_j = self._out(traj[offset - 1], d)
-                rows_p, rows_s = NX + ND + group, NX + ND + NA + group
+                rows_p, rows_s = nxd + group, nxd + NA + group
                 lin.append(C.times_power(h_j.T[_ANALYZED[group]], powers[offset]))
                 lin_rows.append(rows_p)
                 src[rows_s] = rows_p  # shown <- pending
@@ -475,7 +602,7 @@ class PlantEKF(ReferenceEKF):
                 q[rows_p] = _SAMPLE_REGULARIZATION
             lin_rows = np.concatenate(lin_rows)
             copy = np.setdiff1d(self._copy_rows, lin_rows)
-            P_new = C.transform_covariance(P, lin_rows, np.vstack(lin), NX + ND, copy, src[copy])
+            P_new = C.transform_covariance(P, lin_rows, np.vstack(lin), nxd, copy, src[copy])
         P_new.reshape(-1)[:: self._n + 1] += q  # the diagonal, as a view
         self.filter.x = s_new
         self.filter.P = P_new
@@ -484,19 +611,21 @@ class PlantEKF(ReferenceEKF):
     def update(self, y: np.ndarray, new_gas: bool, new_product: bool) -> None:
         """As ``ReferenceEKF.update``."""
         shown = _SHOWN[(bool(new_gas), bool(new_product))]
+        shown_at = self._shown_at[(bool(new_gas), bool(new_product))]  # their rows of the state
         s = self.filter.x
-        y_model, h_full = self._out(s[SLICE_X], s[SLICE_D])
+        nxd = NX + self._nd
+        y_model, h_full = self._out(s[SLICE_X], s[NX:nxd])
         hc = h_full.T[_CONT]  # (22, 59)
-        resid = np.concatenate([y[_CONT] - y_model[0][_CONT], y[_ANALYZED[shown]] - s[NX + ND + NA + shown]])
+        resid = np.concatenate([y[_CONT] - y_model[0][_CONT], y[_ANALYZED[shown]] - s[shown_at]])
         r = np.concatenate([_NOISE_VAR[_CONT], _NOISE_VAR[_ANALYZED[shown]]])
         if self._bias_cols.size:  # a biased tag reads h_j(x, d) + b_j
             resid[self._bias_rows] -= s[self._bias_cols]
         self._observed(resid, r, hc)
         if self._bias_cols.size:
-            x_new, P_new = C.joseph_update(s, self.filter.P, hc, NX + ND, NX + ND + NA + shown, resid, r,
+            x_new, P_new = C.joseph_update(s, self.filter.P, hc, nxd, shown_at, resid, r,
                                            self._bias_rows, self._bias_cols)
         else:
-            x_new, P_new = C.joseph_update(s, self.filter.P, hc, NX + ND, NX + ND + NA + shown, resid, r)
+            x_new, P_new = C.joseph_update(s, self.filter.P, hc, nxd, shown_at, resid, r)
         self.filter.x = x_new
         self.filter.P = 0.5 * (P_new + P_new.T)
         self._project()

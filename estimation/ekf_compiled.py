@@ -40,6 +40,8 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.linalg.lapack import dtrtri as _dtrtri
 
+from tep_casadi import constants as k
+from tep_casadi import tags
 from tep_casadi.codegen import BufferedFunction, cached_function
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.plant import build
@@ -262,17 +264,30 @@ def rhs_input_jacobian(nx: int, nu: int) -> np.ndarray:
     from the CasADi model at the base point."""
     f = build()
     x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
-    w = ca.DM(__import__("tep_casadi.tags", fromlist=["tags"]).DISTURBANCE_SIGNALS.base_vector())
-    jac = ca.Function("rhs_du", [x, u], [ca.jacobian(f.rhs(x, u, w), u)])
-    from tep_casadi import constants as k
-
+    jac = ca.Function("rhs_du", [x, u], [ca.jacobian(f.rhs(x, u, ca.DM(tags.DISTURBANCE_SIGNALS.base_vector())), u)])
     return np.array(jac(np.array(k.INITIAL_STATE), np.zeros(nu)))
 
 
+@lru_cache(maxsize=1)
+def rhs_disturbance_jacobian(nx: int, nu: int) -> BufferedFunction:
+    """(x, u, w) -> d(rhs)/d(disturbance signals), (nx, len(tags.DISTURBANCE_SIGNALS)):
+    the directions in which every disturbance channel of the model moves the plant, for
+    the fault tests' process hypotheses (estimation.fdi)."""
+    nw = len(tags.DISTURBANCE_SIGNALS)
+
+    def make() -> ca.Function:
+        f = build()
+        x, u, w = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("w", nw)
+        return ca.Function("rhs_dw", [x, u, w], [ca.densify(ca.jacobian(f.rhs(x, u, w), w))], ["x", "u", "w"], ["jac"])
+
+    return BufferedFunction(cached_function("rhs_dw", make, args=(nx, nu, nw), sources=(__file__,)))
+
+
 def step_input_matrix(stages: np.ndarray, fu: np.ndarray, nx: int) -> np.ndarray:
-    """One RK4 step's Jacobian with respect to the commands (nx, nu), held over the step,
-    by the same chain rule through the stages as ``step_jacobian`` (the rhs is linear in
-    the commands, d rhs/du = ``fu`` at every stage)."""
+    """One RK4 step's Jacobian with respect to inputs held over the step (nx, inputs), by
+    the same chain rule through the stages as ``step_jacobian``, with d rhs/d input =
+    ``fu`` at every stage: exact for the commands (the rhs is linear in them), to first
+    order in the step for the disturbance signals (their Jacobian at the step's start)."""
     h = STEP_H
     a2, a3, a4 = stages[nx:2 * nx, :nx], stages[2 * nx:3 * nx, :nx], stages[3 * nx:, :nx]
     dk1 = fu

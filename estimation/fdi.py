@@ -50,16 +50,52 @@ from tep_casadi.faults import FaultKind, HeldFault, HeldFaults
 
 NU = len(tags.XMV)
 NC = len(tags.CONTINUOUS)
+NW = len(tags.DISTURBANCE_SIGNALS)
+# disturbance signals the filter estimates (a state each) and their position among the states
+_ESTIMATED_W = {spec.signal: i for i, spec in enumerate(E.ESTIMATED_DISTURBANCES)}
 _NOISE_STD = np.array([k.XMEAS_NOISE_STD[tags.XMEAS.index(t)] for t in tags.CONTINUOUS])
 # A de-weighted (frozen) transmitter's variance is its noise variance times this: its gain
 # in the filter is then below 1e-10 of a sound one's.
 DEWEIGHT = 1e12
-# The validation gate (Bar-Shalom and Fortmann, *Tracking and Data Association*, 1988, 2.3):
-# a reading whose innovation is this many predicted standard deviations from the model's
-# prediction (two-sided probability 1.2e-15 under the model) does not update the filter at
-# that scan; it is evidence for the tests, not news about the plant. Without it one reading
-# several hundred standard deviations off drags the state out of the model's domain.
-GATE_SIGMAS = 8.0
+# Huber's clipping of the innovation (P. J. Huber, "Robust estimation of a location
+# parameter", Ann. Math. Statist. 35, 1964; for the Kalman filter, C. J. Masreliez and R. D.
+# Martin, IEEE TAC 22(3), 1977): each continuous reading's innovation is clipped at this
+# many predicted standard deviations (two-sided probability 1.2e-15 under the model) before
+# it updates the filter. A reading several hundred deviations off then moves the state by a
+# bounded amount per scan instead of dragging it out of the model's domain, while a real
+# jump of the process is still taken up, over a few scans. The tests see the raw innovation.
+CLIP_SIGMAS = 8.0
+# An isolated fault must leave the noise: the residual energy's z against its chi-square
+# at most the standard normal's 0.1 % upper quantile, or the fit takes up this share of
+# the energy above the noise's (docs/estimation.md, "Fault isolation": the unexplained
+# share separates instrument faults, 0.86-1, from process changes, 0.1-0.6, measured).
+FIT_Z = 3.09
+FIT_SHARE = 0.8
+# A stuck valve is one whose loop cannot hold its variable: while a loop holds its variable,
+# a valve that would not move and a disturbance the loop is compensating leave the same
+# innovations (the command moves, the variable does not), so a stuck valve is isolable only
+# while its loop's error has been one-sided - its mean this many standard errors from zero -
+# over the last two of the loop's reset times, at least AUTHORITY_MIN_H (a PI loop that holds
+# its variable brings its error back to zero within a few reset times).
+AUTHORITY_T = 3.0
+AUTHORITY_MIN_H = 0.1
+
+
+def _valve_loops() -> dict[int, tuple[int, int]]:
+    """XMV index -> (diagnostic column of its loop's error, scans of the authority
+    window), for the valves a loop of the regulatory layer moves directly."""
+    from tep_casadi.regulatory.loops import LOOPS
+
+    out = {}
+    for loop in LOOPS:
+        if loop.moves in tags.XMV.names:
+            window_h = max(AUTHORITY_MIN_H, 2.0 * loop.ti_h)
+            out[tags.XMV.index(loop.moves)] = (tags.CONTROLLER_DIAGNOSTICS.index(f"error_loop{loop.number}"),
+                                               int(round(window_h / E.SCAN_H)))
+    return out
+
+
+VALVE_LOOPS = _valve_loops()
 
 
 @dataclass(frozen=True)
@@ -69,6 +105,8 @@ class FdiSettings:
     * ``false_alarm_per_scan``: the probability, under no fault, that the largest GLR of
       all hypotheses and onsets crosses the detection threshold in one scan (the threshold
       is the chi-square(1) quantile of this over their number, Bonferroni);
+    * ``threshold``: the detection threshold itself (a log-likelihood ratio in chi-square
+      units), where given instead of the false-alarm probability;
     * ``isolation_odds``: how many times likelier the isolated hypothesis must be than the
       best one on any other tag;
     * ``confirm_scans``: scans in a row the same hypothesis must lead above the threshold;
@@ -81,6 +119,7 @@ class FdiSettings:
       None: all of them."""
 
     false_alarm_per_scan: float = 1e-3
+    threshold: float | None = None
     isolation_odds: float = 100.0
     confirm_scans: int = 3
     window_h: float = 1.0
@@ -95,6 +134,8 @@ class FdiSettings:
             v = getattr(self, name)
             if not (np.isfinite(v) and 0.0 < v < 1.0):
                 raise ValueError(f"FDI setting {name} = {v}: a probability strictly between 0 and 1")
+        if self.threshold is not None and not (np.isfinite(self.threshold) and self.threshold > 0.0):
+            raise ValueError(f"FDI setting threshold = {self.threshold}: a positive log-likelihood ratio")
         if not (np.isfinite(self.isolation_odds) and self.isolation_odds >= 1.0):
             raise ValueError(f"FDI setting isolation_odds = {self.isolation_odds}: odds of at least 1")
         for name in ("confirm_scans", "freeze_scans"):
@@ -135,8 +176,10 @@ class FdiSettings:
     def valve_tags(self) -> tuple[str, ...]:
         return tags.XMV.names if self.valves is None else tuple(t for t in tags.XMV.names if t in self.valves)
 
-    def threshold(self) -> float:
+    def llr_threshold(self) -> float:
         """The detection threshold on a log-likelihood ratio (chi-square units, 1 dof)."""
+        if self.threshold is not None:
+            return float(self.threshold)
         n = (2 * len(self.sensor_tags) + len(self.valve_tags)) * self.window_scans
         return float(chi2.isf(self.false_alarm_per_scan / max(n, 1), 1))
 
@@ -201,20 +244,60 @@ class _Fault:
 
 
 @dataclass(frozen=True)
+class ProcessChange:
+    """A change of the process itself that the tests found (a step or a ramp of one of
+    the model's disturbance channels explained the innovations better than any
+    instrument fault): the filter takes it in from its onset, estimating that channel
+    from then on (or, for a channel it already estimates, widening that state's spread
+    by the step), so that the change is not read as an instrument fault later."""
+
+    signal: str
+    shape: str  # "step" | "ramp"
+    size: float  # the step, or the ramp's rate per hour, in the signal's unit
+    onset_scan: int
+    isolated_scan: int
+
+
+@dataclass(frozen=True)
+class _Cand:
+    """One hypothesis at its best onset: an instrument's (``kind`` its fault kind) or a
+    disturbance channel's (``kind`` None, ``shape`` step or ramp)."""
+
+    llr: float
+    tag: str  # an XMEAS, an XMV, or a disturbance signal
+    kind: FaultKind | None
+    onset: int
+    size: float
+    shape: str = ""
+    isolable: bool = True  # a competitor always; isolated only where its own evidence allows
+
+    @property
+    def who(self) -> tuple[str, str]:
+        """What is faulty: a transmitter, a valve, or the process in one channel."""
+        return (self.tag, "process" if self.kind is None else "valve" if self.kind.on_valve else "transmitter")
+
+
+@dataclass(frozen=True)
 class _Config:
-    """What the filter assumes of the instruments at one scan."""
+    """What the filter assumes of the instruments and the process at one scan."""
 
     bias_tags: tuple[str, ...] = ()
     deweighted: tuple[str, ...] = ()
     stuck: tuple[tuple[str, float], ...] = ()
+    channels: tuple[str, ...] = E._DISTURBANCE_NAMES  # the disturbance signals estimated
+    # channels found moving: they walk at their kernel process's pace (estimation.ekf._walk_model)
+    moving: tuple[str, ...] = ()
 
 
-def _config(faults: tuple[_Fault, ...], scan: int) -> _Config:
+def _config(faults: tuple[_Fault, ...], scan: int, changes: tuple[ProcessChange, ...] = ()) -> _Config:
     on = [f for f in faults if f.onset <= scan]
+    found = tuple(dict.fromkeys(c.signal for c in changes if c.onset_scan <= scan))
     return _Config(
         tuple(f.tag for f in on if f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT)),
         tuple(f.tag for f in on if f.kind is FaultKind.SENSOR_FREEZE),
-        tuple((f.tag, f.size) for f in on if f.kind is FaultKind.VALVE_STUCK))
+        tuple((f.tag, f.size) for f in on if f.kind is FaultKind.VALVE_STUCK),
+        E._DISTURBANCE_NAMES + tuple(c for c in found if c not in _ESTIMATED_W),
+        tuple(c for c in found if c in _ESTIMATED_W))
 
 
 class _FaultAwareEKF(E.PlantEKF):
@@ -224,14 +307,19 @@ class _FaultAwareEKF(E.PlantEKF):
     output Jacobian, variances)."""
 
     def __init__(self, config: _Config, **kw) -> None:
-        super().__init__(bias_tags=config.bias_tags, **kw)
+        super().__init__(bias_tags=config.bias_tags, channels=config.channels, **kw)
         self.config = config
+        for name in config.moving:  # a channel found moving walks at least at its process's pace
+            i = self.channels.index(name)
+            q = max(self._q_d[i], E._walk_model(name).walk_std_per_sqrt_h ** 2 * E.SCAN_H)
+            self._q_d[i] = q
+            self._q[E.NX + i] = q
         self._deweight = np.array([tags.CONTINUOUS.index(t) for t in config.deweighted], dtype=int)
         self._stuck = [(tags.XMV.index(t), c) for t, c in config.stuck]
         self.innovation = np.zeros(NC)
-        self.gated = np.zeros(NC, dtype=bool)
+        self.clipped = np.zeros(NC, dtype=bool)
         self.prior_P = self.filter.P
-        self.hc = np.zeros((NC, E.NX + E.ND))
+        self.hc = np.zeros((NC, E.NX + self._nd))
         self.r_cont = E._NOISE_VAR[E._CONT].copy()
         self.xmv_used = np.array(tags.XMV.base_vector())
 
@@ -247,14 +335,15 @@ class _FaultAwareEKF(E.PlantEKF):
         if self._deweight.size:
             r[self._deweight] *= DEWEIGHT
         P = self.filter.P
-        nxd = E.NX + E.ND
+        nxd = E.NX + self._nd
         spread = np.einsum("ij,jk,ik->i", hc, P[:nxd, :nxd], hc) + r[:NC]
         if self._bias_cols.size:
             spread[self._bias_rows] += P[self._bias_cols, self._bias_cols]
-        self.gated = np.abs(resid[:NC]) > GATE_SIGMAS * np.sqrt(spread)
-        if self.gated.any():
-            r[:NC][self.gated] *= DEWEIGHT
-        self.innovation = resid[:NC].copy()
+        self.innovation = resid[:NC].copy()  # raw, for the tests
+        bound = CLIP_SIGMAS * np.sqrt(spread)
+        self.clipped = np.abs(resid[:NC]) > bound
+        if self.clipped.any():
+            np.clip(resid[:NC], -bound, bound, out=resid[:NC])
         self.r_cont = r[:NC].copy()
         self.prior_P = self.filter.P
         self.hc = hc
@@ -262,7 +351,7 @@ class _FaultAwareEKF(E.PlantEKF):
     def H(self) -> np.ndarray:
         """The continuous measurements' Jacobian on the whole augmented state."""
         H = np.zeros((NC, self._n))
-        H[:, : E.NX + E.ND] = self.hc
+        H[:, : E.NX + self._nd] = self.hc
         H[self._bias_rows, self._bias_cols] = 1.0
         return H
 
@@ -283,37 +372,44 @@ def _bias_start(f: _Fault) -> tuple[float, float]:
     return 0.0, prior
 
 
+def _labels(config: _Config) -> list[tuple[str, object]]:
+    """The filter's state, entry by entry, by name: plant states, estimated channels,
+    the analyzers' pending and shown samples, bias states."""
+    return ([("x", i) for i in range(E.NX)] + [("d", c) for c in config.channels]
+            + [("pending", i) for i in range(E.NA)] + [("shown", i) for i in range(E.NA)]
+            + [("b", t) for t in config.bias_tags])
+
+
 def _resumed(config: _Config, s: np.ndarray, P: np.ndarray, step: int, old: _Config,
-             faults: tuple[_Fault, ...] = ()) -> _FaultAwareEKF:
-    """A filter under ``config`` continuing from (s, P) of a filter under ``old``: bias
-    states kept by name, new ones appended as ``_bias_start`` of their fault, released
-    ones dropped."""
+             faults: tuple[_Fault, ...] = (), changes: tuple[ProcessChange, ...] = ()) -> _FaultAwareEKF:
+    """A filter under ``config`` continuing from (s, P) of a filter under ``old``: every
+    entry kept by name; a new bias state starts as ``_bias_start`` of its fault, a new
+    channel at its base value plus the change's step (a ramp from its base), with a spread
+    as large as the step or at least its model's prior; released ones are dropped."""
     bias_init = {f.tag: _bias_start(f) for f in faults if f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT)}
+    chan_init = {}
+    for c in changes:
+        spec = E.disturbance_model(c.signal)
+        base = tags.DISTURBANCE_SIGNALS[c.signal].base_value
+        step_size = c.size if c.shape == "step" else 0.0
+        chan_init[c.signal] = (base + step_size, max(abs(step_size), spec.initial_std))
     ekf = _FaultAwareEKF(config)
-    keep = np.arange(E.N)
-    s_new = [s[:E.N]]
-    for t in config.bias_tags:
-        if t in old.bias_tags:
-            keep = np.append(keep, E.N + old.bias_tags.index(t))
-    idx = [int(i) for i in keep]
-    n_old = len(idx)
-    s_new = s[idx]
-    P_new = P[np.ix_(idx, idx)]
-    added = [t for t in config.bias_tags if t not in old.bias_tags]
-    # the filter's bias order is config.bias_tags: kept ones first in old order, then added
-    order_kept = [t for t in old.bias_tags if t in config.bias_tags]
-    if tuple(order_kept + added) != config.bias_tags:
-        raise AssertionError("bias states must be appended in isolation order")
-    if added:
-        b = np.array([bias_init[t][0] for t in added])
-        sd = np.array([bias_init[t][1] for t in added])
-        s_new = np.concatenate([s_new, b])
-        P_big = np.zeros((n_old + len(added),) * 2)
-        P_big[:n_old, :n_old] = P_new
-        P_big[n_old:, n_old:] = np.diag(sd ** 2)
-        P_new = P_big
-    ekf.filter.x = s_new.copy()
-    ekf.filter.P = P_new.copy()
+    before = {lab: i for i, lab in enumerate(_labels(old))}
+    after = _labels(config)
+    kept = [(j, before[lab]) for j, lab in enumerate(after) if lab in before]
+    new_j = np.array([j for j, _ in kept], dtype=int)
+    old_i = np.array([i for _, i in kept], dtype=int)
+    n = len(after)
+    s_new, P_new = np.zeros(n), np.zeros((n, n))
+    s_new[new_j] = s[old_i]
+    P_new[np.ix_(new_j, new_j)] = P[np.ix_(old_i, old_i)]
+    for j, (group, name) in enumerate(after):
+        if (group, name) in before:
+            continue
+        value, sd = bias_init[name] if group == "b" else chan_init[name]
+        s_new[j], P_new[j, j] = value, sd * sd
+    ekf.filter.x = s_new
+    ekf.filter.P = P_new
     ekf.prior_P = ekf.filter.P
     ekf.step = step
     return ekf
@@ -350,15 +446,18 @@ class FdiEstimator:
         self.settings = settings or FdiSettings()
         s = self.settings
         self._window = s.window_scans
-        self._lambda = s.threshold()
+        self._lambda = s.llr_threshold()
         self._margin = s.margin()
         self._freeze_bound = s.freeze_bound()
         self._sensor_idx = np.array([tags.CONTINUOUS.index(t) for t in s.sensor_tags], dtype=int)
         self._valve_idx = np.array([tags.XMV.index(t) for t in s.valve_tags], dtype=int)
         self._faults: tuple[_Fault, ...] = ()
+        self._changes: tuple[ProcessChange, ...] = ()
+        self._loops = VALVE_LOOPS
+        self._loop_errors: deque[np.ndarray] = deque(maxlen=max(n for _c, n in VALVE_LOOPS.values()))
         self._released: list[tuple[_Fault, int]] = []
         self._ekf = _FaultAwareEKF(_Config())
-        self._bank = GlrBank(NC, NU, self._window)
+        self._bank = GlrBank(NC, NU, NW, self._window)
         self._sig: Signatures | None = None
         self._since_refresh = 0
         self.scan = 0  # scans filtered
@@ -423,9 +522,17 @@ class FdiEstimator:
     def held_faults(self) -> HeldFaults:
         return HeldFaults(tuple(f.held() for f in self.isolated()))
 
+    def process_changes(self) -> tuple[ProcessChange, ...]:
+        """The changes of the process the filter has taken in (each channel estimated
+        from then on), in the order found."""
+        return self._changes
+
     def filter_record(self, steps: np.ndarray, y: np.ndarray, xmv: np.ndarray, gas_due: np.ndarray,
-                      product_due: np.ndarray) -> E.Estimate:
-        """Every scan of a recorded closed-loop stretch (as ``estimation.ekf.filter_record``)."""
+                      product_due: np.ndarray, diagnostics: np.ndarray | None = None) -> E.Estimate:
+        """Every scan of a recorded closed-loop stretch (as ``estimation.ekf.filter_record``);
+        ``diagnostics``: the regulatory layer's per scan (tags.CONTROLLER_DIAGNOSTICS), whose
+        loop errors tell a stuck valve from a loop that holds its variable (None: unknown,
+        and a stuck valve is judged on the innovations alone)."""
         first = int(steps[0]) - 1
         offsets = np.arange(1, E.STEPS_PER_SCAN + 1)
         for i in range(steps.size // E.STEPS_PER_SCAN):
@@ -434,12 +541,16 @@ class FdiEstimator:
             gas = offsets[gas_due[start + offsets]]
             prod = offsets[product_due[start + offsets]]
             self.step(xmv[rows][0], y[rows][-1], int(gas[0]) if gas.size else None,
-                      int(prod[0]) if prod.size else None)
+                      int(prod[0]) if prod.size else None, None if diagnostics is None else diagnostics[i])
         return self._est
 
-    def step(self, xmv: np.ndarray, y: np.ndarray, gas: int | None, product: int | None) -> None:
-        """One scan: filter, test, isolate or release."""
+    def step(self, xmv: np.ndarray, y: np.ndarray, gas: int | None, product: int | None,
+             diagnostics: np.ndarray | None = None) -> None:
+        """One scan: filter, test, isolate or release (``diagnostics``: the regulatory
+        layer's at this scan, as in ``filter_record``)."""
         self.scan += 1
+        if diagnostics is not None:
+            self._loop_errors.append(np.array([diagnostics[c] for c, _n in self._loops.values()]))
         self._history.append(_Scan(np.array(xmv, float), np.array(y, float), gas, product))
         ok = self._filter_one(self._ekf, self._history[-1])
         if not ok:
@@ -499,9 +610,12 @@ class FdiEstimator:
         restarts an estimator; the isolated faults stay."""
         self.restarts += 1
         est = self._est
-        config = _config(self._faults, self.scan)
+        config = _config(self._faults, self.scan, self._changes)
         bias0 = np.array([est.sensor_bias.get(t, 0.0) for t in config.bias_tags]) if config.bias_tags else None
         ekf = _FaultAwareEKF(config, x0=est.x, bias0=bias0)
+        nd = len(config.channels)
+        ekf.filter.x[E.NX:E.NX + nd] = [est.disturbances.get(c, ekf.filter.x[E.NX + i])
+                                        for i, c in enumerate(config.channels)]
         ekf.step = self._ekf.step
         self._ekf = ekf
         self._sig = None
@@ -513,27 +627,38 @@ class FdiEstimator:
         """The signatures at the filter's current linearization."""
         ekf = self._ekf
         s = ekf.filter.x
-        x, d = s[E.SLICE_X], s[E.SLICE_D]
+        nd = len(ekf.channels)
+        x, d = s[E.SLICE_X], s[E.NX:E.NX + nd]
         stages = ekf._stages(x, d, ekf.xmv_used)[0]
         j1 = C.step_jacobian(stages, E.NX)
         b1 = C.step_input_matrix(stages, _valve_rhs_jacobian(), E.NX)
-        top = C.top_rows_power(np.hstack([j1, b1]), {E.STEPS_PER_SCAN})[E.STEPS_PER_SCAN]
+        w_now = self._est.disturbance_vector() if self._est is not None else np.array(tags.DISTURBANCE_SIGNALS.base_vector())
+        fw = C.rhs_disturbance_jacobian(E.NX, NU)(x, ekf.xmv_used, w_now)[0].T
+        bw = C.step_input_matrix(stages, fw, E.NX)
+        nxd = E.NX + nd
+        top = C.top_rows_power(np.hstack([j1, b1, bw]), {E.STEPS_PER_SCAN})[E.STEPS_PER_SCAN]
         n = ekf._n
         phi = np.eye(n)
-        phi[: E.NX, : E.NX + E.ND] = top[:, : E.NX + E.ND]
+        phi[: E.NX, :nxd] = top[:, :nxd]
         gamma_u = np.zeros((n, NU))
-        gamma_u[: E.NX] = top[:, E.NX + E.ND:]
+        gamma_u[: E.NX] = top[:, nxd:nxd + NU]
+        # a process disturbance: an input to the plant where the filter does not estimate
+        # it, a jump of its state where it does (Phi's column for that state)
+        process = np.zeros((n, NW))
+        process[: E.NX] = top[:, nxd + NU:]
+        held = np.ones(NW, dtype=bool)
+        for i, name in enumerate(ekf.channels):
+            j = tags.DISTURBANCE_SIGNALS.index(name)
+            process[:, j] = phi[:, E.NX + i]
+            held[j] = False
         H = ekf.H()
         P = ekf.prior_P
         S = H @ P @ H.T + np.diag(ekf.r_cont)
         K = np.linalg.solve(S, H @ P).T
-        # states held at a bound by the projection do not take up an innovation that
-        # pushes them further out: their rows of the gain are projected out
-        at_bound = np.flatnonzero((s <= ekf._lo + 1e-12) | (s >= ekf._hi - 1e-12))
-        if at_bound.size:
-            Pp = ekf.filter.P
-            K = K - Pp[:, at_bound] @ np.linalg.solve(Pp[np.ix_(at_bound, at_bound)], K[at_bound])
-        self._sig = signatures(phi, K, H, S, gamma_u, self._window)
+        # the readings' own dependence on each disturbance (whitened in ``signatures``)
+        dy = E._outputs_whole()(x, w_now)[1]  # rows [x, w], columns the 41 XMEAS
+        direct = np.asarray(dy[E.NX:, E._CONT]).T  # (22, NW)
+        self._sig = signatures(phi, K, H, S, gamma_u, self._window, process, held, direct)
         self._bank.replay(self._sig)
         self._since_refresh = 0
 
@@ -547,10 +672,12 @@ class FdiEstimator:
             self._checkpoints.popleft()
 
     def _refilter(self) -> None:
-        """Run the filter again under the isolated faults, from the last checkpoint before
-        the earliest onset among them that the history still holds, to now."""
+        """Run the filter again under the isolated faults and process changes, from the
+        last checkpoint before the earliest onset among those isolated now that the history
+        still holds, to now."""
         first_scan = self.scan - len(self._history) + 1  # the history's first scan
-        earliest = min((f.onset for f in self._faults), default=self.scan)
+        earliest = min([f.onset for f in self._faults if f.isolated_scan == self.scan]
+                       + [c.onset_scan for c in self._changes if c.isolated_scan == self.scan], default=self.scan)
         cps = [c for c in self._checkpoints if c.scan < earliest and c.scan >= first_scan - 1]
         if not cps:
             return self._rebuild_now()
@@ -563,10 +690,14 @@ class FdiEstimator:
             self._bias_hist[t] = deque(((sc, b) for sc, b in hist if sc <= cp.scan), maxlen=self._window)
         every = max(1, self._window // 20)
         for scan_no in range(cp.scan + 1, self.scan + 1):
-            want = _config(self._faults, scan_no)
+            want = _config(self._faults, scan_no, self._changes)
             if want != config:
-                ekf = _resumed(want, ekf.filter.x, ekf.filter.P, ekf.step, config, self._faults)
+                ekf = _resumed(want, ekf.filter.x, ekf.filter.P, ekf.step, config, self._faults, self._changes)
                 config = want
+            for c in self._changes:  # a step of a channel the filter estimates: widen its spread at onset
+                if c.onset_scan == scan_no and c.shape == "step" and c.signal in _ESTIMATED_W:
+                    i = E.NX + config.channels.index(c.signal)
+                    ekf.filter.P[i, i] += c.size * c.size
             if not self._filter_one(ekf, self._history[scan_no - first_scan]):
                 self._ekf = ekf
                 self._restart()
@@ -578,9 +709,9 @@ class FdiEstimator:
         self._ekf = ekf
 
     def _rebuild_now(self) -> None:
-        want = _config(self._faults, self.scan)
+        want = _config(self._faults, self.scan, self._changes)
         self._ekf = _resumed(want, self._ekf.filter.x, self._ekf.filter.P, self._ekf.step, self._ekf.config,
-                             self._faults)
+                             self._faults, self._changes)
 
     # -- tests ------------------------------------------------------------------------------
     def _freeze_test(self, y: np.ndarray) -> None:
@@ -606,7 +737,7 @@ class FdiEstimator:
         """Every hypothesis at the last scan, with its evidence (built when asked)."""
         if self._last is None:
             return ()
-        (bias, drift, valve), frozen = self._last
+        (bias, drift, valve, _w_step, _w_ramp), frozen = self._last
         now, ev = self.scan, []
         n = self.settings.freeze_scans
         # the freeze test's evidence in chi-square units: -2 ln of the probability of
@@ -630,7 +761,7 @@ class FdiEstimator:
 
     def _decide(self, xmv: np.ndarray, y: np.ndarray) -> None:
         bests = self._bank.best(self._sig)
-        bias, drift, valve = bests
+        bias, drift, valve, w_step, w_ramp = bests
         frozen = self._frozen()
         self._last = (bests, frozen)
         now = self.scan
@@ -646,49 +777,93 @@ class FdiEstimator:
         if changed:
             self._after_change()
             return
-        # candidates: (llr, tag, kind, onset scan, size), transmitters and valves not held
-        cands: list[tuple[float, str, FaultKind, int, float]] = []
+        # candidates: the transmitters and valves not held, and a step and a ramp of every
+        # disturbance channel (a change of the process itself)
+        cands: list[_Cand] = []
         for j in self._sensor_idx:
             t = tags.CONTINUOUS[j]
             if (t, False) in held_tags:
                 continue
             for kind, best in ((FaultKind.SENSOR_BIAS, bias), (FaultKind.SENSOR_DRIFT, drift)):
-                cands.append((float(best.llr[j]), t, kind, now - int(best.lag[j]), float(best.size[j])))
+                cands.append(_Cand(float(best.llr[j]), t, kind, now - int(best.lag[j]), float(best.size[j])))
         for j in self._valve_idx:
             t = tags.XMV.names[j]
             if (t, True) not in held_tags:
                 lag = int(valve.lag[j])
-                cands.append((float(valve.llr[j]), t, FaultKind.VALVE_STUCK, now - lag,
-                              float(self._bank.onset_command(lag)[j] + valve.size[j])))
-        if not cands:
+                cands.append(_Cand(float(valve.llr[j]), t, FaultKind.VALVE_STUCK, now - lag,
+                                   float(self._bank.onset_command(lag)[j] + valve.size[j]),
+                                   isolable=self._lost_authority(int(j))))
+        for shape, best in (("step", w_step), ("ramp", w_ramp)):
+            for j, name in enumerate(tags.DISTURBANCE_SIGNALS.names):
+                cands.append(_Cand(float(best.llr[j]), name, None, now - int(best.lag[j]), float(best.size[j]), shape))
+        cands.sort(key=lambda c: -c.llr)
+        lead = cands[0]
+        conf = self._leads(cands, now)
+        count = self._streak[1] + 1 if conf is not None and self._streak[0] == lead.who else int(conf is not None)
+        self._streak = (lead.who if conf is not None else None, count)
+        if count < self.settings.confirm_scans:
             return
-        cands.sort(key=lambda c: -c[0])
-        llr, t, kind, onset, size = cands[0]
-        key = (t, kind)
-        if llr < self._lambda:
-            self._streak = (None, 0)
+        if lead.kind is None:  # a change of the process: the filter takes it in
+            self._changes += (ProcessChange(lead.tag, lead.shape, lead.size, lead.onset, now),)
+            self._after_change()
             return
-        count = self._streak[1] + 1 if self._streak[0] == key else 1
-        self._streak = (key, count)
-        other = next((c[0] for c in cands if (c[1], c[2].on_valve) != (t, kind.on_valve)), 0.0)
-        if count < self.settings.confirm_scans or llr - other < self._margin:
-            return
-        # equal prior odds over no fault and every hypothesis: the posterior of the leader
-        logits = np.array([0.0] + [c[0] / 2.0 for c in cands])
-        conf = float(np.exp(logits[1] - np.logaddexp.reduce(logits)))
+        t, kind, onset, size = lead.tag, lead.kind, lead.onset, lead.size
         step_onset = onset if kind is FaultKind.SENSOR_BIAS else None
         ramp_onset = onset if kind is FaultKind.SENSOR_DRIFT else None
         if kind is not FaultKind.VALVE_STUCK:
             # a bias and a drift on one transmitter take one bias state and are told apart
             # by its path (``_revise_kinds``): each kind's own onset, where both are detected
-            twin = next((c for c in cands if c[1] == t and c[2] is not kind and c[2] is not FaultKind.VALVE_STUCK), None)
-            if twin is not None and twin[0] >= self._lambda:
-                if twin[2] is FaultKind.SENSOR_BIAS:
-                    step_onset = twin[3]
+            twin = next((c for c in cands if c.who == lead.who and c.kind is not kind), None)
+            if twin is not None and twin.llr >= self._lambda:
+                if twin.kind is FaultKind.SENSOR_BIAS:
+                    step_onset = twin.onset
                 else:
-                    ramp_onset = twin[3]
+                    ramp_onset = twin.onset
         self._faults += (_Fault(t, kind, onset, size, now, conf, step_onset, ramp_onset),)
         self._after_change()
+
+    def _lost_authority(self, valve: int) -> bool:
+        """Whether the loop moving ``valve`` has failed to hold its variable over its
+        authority window (True where the valve has no loop of its own or the loop errors
+        are not known)."""
+        if valve not in self._loops or not self._loop_errors:
+            return True
+        col = list(self._loops).index(valve)
+        n = self._loops[valve][1]
+        if len(self._loop_errors) < n:
+            return False
+        e = np.array([row[col] for row in list(self._loop_errors)[-n:]])
+        sd = float(e.std(ddof=1))
+        return sd == 0.0 or abs(float(e.mean())) / (sd / np.sqrt(n)) >= AUTHORITY_T
+
+    def _leads(self, cands: list["_Cand"], now: int) -> float | None:
+        """Whether the leading candidate (``cands[0]``) is isolable at this scan, and its
+        posterior probability if so (None: not this scan). Three tests, all of which must
+        hold on ``confirm_scans`` scans in a row:
+
+        * detection: its log-likelihood ratio reaches the threshold;
+        * isolation: the competitors are every hypothesis on another instrument and a
+          step or a ramp of each of the model's disturbance channels (a change of the
+          process itself); under equal prior odds and the GLR's maximized likelihoods,
+          this instrument or channel (its kinds together) must be the isolation odds
+          times likelier than all of them together and no fault;
+        * fit: it explains what it claims; the innovations' energy left after fitting it
+          is the noise's (a chi-square of m (L + 1) degrees of freedom, within the normal
+          z of FIT_Z), or, where a large fault's linearized signature leaves more, the fit
+          takes up at least FIT_SHARE of the energy above the noise's.
+        """
+        lead = cands[0]
+        if lead.llr < self._lambda or not lead.isolable:
+            return None
+        log_mine = float(np.logaddexp.reduce([c.llr / 2.0 for c in cands if c.who == lead.who]))
+        log_rest = float(np.logaddexp.reduce([0.0] + [c.llr / 2.0 for c in cands if c.who != lead.who]))
+        if log_mine - log_rest < self._margin / 2.0:
+            return None
+        lag = now - lead.onset
+        e2, dof = self._bank.energy_since(lag), NC * (lag + 1)
+        if (e2 - lead.llr - dof) / np.sqrt(2.0 * dof) > FIT_Z and lead.llr < FIT_SHARE * (e2 - dof):
+            return None
+        return float(np.exp(log_mine - np.logaddexp(log_mine, log_rest)))
 
     def _releases(self, xmv: np.ndarray, y: np.ndarray, frozen: np.ndarray) -> bool:
         """Release every isolated fault whose instrument looks sound again."""
@@ -728,7 +903,8 @@ class FdiEstimator:
         """The filter's assumptions changed: run it again from the new fault's onset (a
         release changes the filter from now on), recompute the signatures, forget the
         onsets the old filter's innovations gave."""
-        new = [f for f in self._faults if f.isolated_scan == self.scan]
+        new = ([f for f in self._faults if f.isolated_scan == self.scan]
+               + [c for c in self._changes if c.isolated_scan == self.scan])
         if new:
             self._refilter()
         else:

@@ -51,9 +51,10 @@ from estimation.ekf import SCAN_H
 class Signatures:
     """Whitened innovation signatures of every hypothesis for lags 0..M-1 (M = window).
 
-    ``linear``: the step responses of a unit bias (m columns), a unit drift per hour (m)
-    and a unit input deviation on each valve (nu), lag by lag, arranged (M, m, 2m + nu);
-    ``energy``: their cumulative energy up to each lag (M, 2m + nu); for each valve,
+    ``linear``: the step responses of a unit bias (m columns), a unit drift per hour (m),
+    a unit input deviation on each valve (nu), and a unit step and a unit ramp per hour of
+    each process disturbance (nw each), lag by lag, arranged (M, m, 2m + nu + 2nw);
+    ``energy``: their cumulative energy up to each lag; for each valve,
     G[a, b] = sum_(s <= min(a, b)) V_(a-s) . V_(b-s) over its step response V, what the
     stuck-valve test needs of a command that moved after onset: ``valve_gram_lower`` its
     strictly lower triangle (nu, M, M), ``valve_gram_diag`` its diagonal (M, nu)."""
@@ -72,33 +73,52 @@ class Signatures:
         return solve_triangular(self.chol, gamma, lower=True, check_finite=False)
 
 
+def _ramp(step: np.ndarray) -> np.ndarray:
+    """The response to an input growing by SCAN_H per scan from zero at lag 0, from the
+    response to a held unit input: the sum of the step responses of the lags before."""
+    out = np.zeros_like(step)
+    out[1:] = np.cumsum(step[:-1], axis=0) * SCAN_H
+    return out
+
+
 def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gamma_u: np.ndarray,
-               window: int) -> Signatures:
-    """The signatures of the filter (Phi, K, H, S) and the scan's input matrix Gamma (n, nu).
+               window: int, process: np.ndarray, held: np.ndarray, direct: np.ndarray) -> Signatures:
+    """The signatures of the filter (Phi, K, H, S), the scan's input matrix Gamma (n, nu)
+    and the process disturbances' directions ``process`` (n, nw).
 
     The filter's error dynamics A = Phi (I - K H); a unit offset on tag j at lag 0 shows
     as e_j in that scan's innovation and enters the state error as -Phi K e_j; a unit input
-    deviation over one scan enters as Gamma's column."""
-    m, nu = H.shape[0], gamma_u.shape[1]
+    deviation over one scan enters as Gamma's column. A disturbance the filter does not
+    estimate enters like an input, once per scan it lasts (``held`` True: its column is
+    the scan's input matrix for it); one the filter estimates is a state, so a step is
+    one jump of that state (its column is Phi's) and a ramp a jump every scan. ``direct``
+    (m, nw): the readings' own dependence on each disturbance (a held one moves them like
+    a set of sensor offsets as well as through the plant; unused for the estimated ones,
+    whose effect on the readings is in H)."""
+    m, nu, nw = H.shape[0], gamma_u.shape[1], process.shape[1]
     L = np.linalg.cholesky(S)
     phik = phi @ K
     A = phi - phik @ H
-    impulse = np.empty((window, m, m + nu))  # sensor offsets, then valve inputs
-    e = np.hstack([-phik, gamma_u])
+    inputs = np.hstack([gamma_u, process])
+    impulse = np.empty((window, m, m + nu + nw))  # sensor offsets, valve inputs, disturbances
     impulse[0, :, :m] = np.eye(m)
-    impulse[0, :, m:] = H @ gamma_u
-    e[:, m:] = A @ gamma_u
+    impulse[0, :, m:] = H @ inputs
+    e = np.hstack([-phik, A @ inputs])
     for lag in range(1, window):
         impulse[lag] = H @ e
         e = A @ e
-    w = solve_triangular(L, impulse.transpose(1, 0, 2).reshape(m, -1), lower=True).reshape(m, window, m + nu)
+    w = solve_triangular(L, impulse.transpose(1, 0, 2).reshape(m, -1), lower=True).reshape(m, window, -1)
     w = w.transpose(1, 0, 2)
-    step = np.cumsum(w, axis=0)  # bias (m) and valve (nu) step responses
-    bias, valve = step[:, :, :m], step[:, :, m:]
+    step = np.cumsum(w, axis=0)  # held inputs: bias (m), valves (nu), disturbances
+    bias, valve = step[:, :, :m], step[:, :, m:m + nu]
     # a drift's offset at lag l is l * SCAN_H (zero at onset, as the fault layer's ramp)
-    drift = np.zeros_like(bias)
-    drift[1:] = np.cumsum(bias[:-1], axis=0) * SCAN_H
-    linear = np.concatenate([bias, drift, valve], axis=2)  # (M, m, 2m + nu)
+    drift = _ramp(bias)
+    held = np.asarray(held, bool)
+    # the offsets a held disturbance puts on the readings, whitened, through the bias responses
+    offsets = solve_triangular(L, np.where(held, direct, 0.0), lower=True)
+    d_step = np.where(held, step[:, :, m + nu:] + bias @ offsets, w[:, :, m + nu:])
+    d_ramp = np.where(held, _ramp(step[:, :, m + nu:]), _ramp(w[:, :, m + nu:]))
+    linear = np.concatenate([bias, drift, valve, d_step, d_ramp], axis=2)
     energy = np.cumsum(np.einsum("lij,lij->lj", linear, linear), axis=0)
     gram = np.einsum("aij,bij->jab", valve, valve)  # V_a . V_b for each valve
     for a in range(1, window):  # G[a, b] = V_a . V_b + G[a-1, b-1]
@@ -110,7 +130,8 @@ def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gam
 @dataclass(frozen=True)
 class Best:
     """The best onset of one hypothesis: its log-likelihood ratio, lag (scans since the
-    onset) and the fitted size (offset, rate per hour, or the stuck valve's a = c - u_theta)."""
+    onset) and the fitted size (offset, rate per hour; for a stuck valve the known
+    a = c - u_theta, c its position at onset)."""
 
     llr: np.ndarray  # (hypotheses,)
     lag: np.ndarray
@@ -127,22 +148,24 @@ class GlrBank:
     scan. ``replay`` recomputes the correlations from the window's innovations under new
     signatures (a refresh), so that no statistic mixes two linearizations."""
 
-    def __init__(self, m: int, nu: int, window: int) -> None:
-        self.m, self.nu, self.window = m, nu, window
+    def __init__(self, m: int, nu: int, nw: int, window: int) -> None:
+        self.m, self.nu, self.nw, self.window = m, nu, nw, window
         self.scans = 0  # scans seen since the bank was (re)started: no onset older than that
-        self._d = np.zeros((window, 2 * m + nu))  # correlations: bias, drift, valve step
+        # correlations: bias, drift, valve step, disturbance step, disturbance ramp
+        self._d = np.zeros((window, 2 * m + nu + 2 * nw))
         self._u = np.zeros((window, nu))  # commands: u[l] of the scan l ago, the onset's own for onset l
         self._eps = np.zeros((window, m))  # whitened innovations, newest first
+        self._e2 = np.zeros(window)  # the innovations' energy since each onset
         self._valve: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:
         """Forget every onset (after the filter changed: earlier innovations belong to
         another filter)."""
-        self.__init__(self.m, self.nu, self.window)
+        self.__init__(self.m, self.nu, self.nw, self.window)
 
     def step(self, sig: Signatures, eps: np.ndarray, u: np.ndarray) -> None:
         """One scan: ``eps`` the whitened innovation, ``u`` the command the filter used."""
-        for acc in (self._d, self._u, self._eps):
+        for acc in (self._d, self._u, self._eps, self._e2):
             acc[1:] = acc[:-1]
             acc[0] = 0.0
         self._u[0] = u
@@ -150,6 +173,7 @@ class GlrBank:
         self.scans = min(self.scans + 1, self.window)
         n = self.scans
         self._d[:n] += eps @ sig.linear[:n]
+        self._e2[:n] += float(eps @ eps)
         self._valve = None
 
     def replay(self, sig: Signatures) -> None:
@@ -174,24 +198,30 @@ class GlrBank:
             t = np.empty((n, self.nu))  # sum_(b < a) G[a, b] D_b
             for j in range(self.nu):
                 np.matmul(sig.valve_gram_lower[j, :n, :n], moves[:, j], out=t[:, j])
-            bs = self._d[:n, 2 * m:]
+            bs = self._d[:n, 2 * m:2 * m + self.nu]
             diag = sig.valve_gram_diag[:n]
             excl = lambda x: np.concatenate([np.zeros((1, self.nu)), np.cumsum(x, axis=0)[:-1]])  # noqa: E731
             self._valve = (excl(moves * bs), t, excl(moves * (diag * moves + 2.0 * t)))
         return self._valve
 
-    def best(self, sig: Signatures) -> tuple[Best, Best, Best]:
-        """The best onset of every bias, drift and stuck-valve hypothesis."""
-        n, m = self.scans, self.m
+    def best(self, sig: Signatures) -> tuple[Best, Best, Best, Best, Best]:
+        """The best onset of every bias, drift, stuck-valve, disturbance-step and
+        disturbance-ramp hypothesis."""
+        n, m, nu, nw = self.scans, self.m, self.nu, self.nw
         energy = np.maximum(sig.energy[:n], 1e-300)
         d = self._d[:n]
-        out = [_pick(d[:, :m] ** 2 / energy[:, :m], d[:, :m] / energy[:, :m]),
-               _pick(d[:, m:2 * m] ** 2 / energy[:, m:2 * m], d[:, m:2 * m] / energy[:, m:2 * m])]
+        lin = lambda a, b: _pick(d[:, a:b] ** 2 / energy[:, a:b], d[:, a:b] / energy[:, a:b])  # noqa: E731
         nn, br, rr = self._valve_terms(sig)
-        a = energy[:, 2 * m:]
-        b = d[:, 2 * m:] + br
-        out.append(_pick(b * b / a - 2.0 * nn - rr, b / a))
-        return tuple(out)
+        v = slice(2 * m, 2 * m + nu)
+        # the valve stays where its last command put it: at the onset scan's start it is at
+        # the command of the scan before (its lag is seconds), so a = u_(theta-1) - u_theta
+        # is known and the hypothesis has no free size (a valve whose command never moves
+        # leaves no evidence: stuck or not, it is where it is told to be)
+        a = self.stuck_offset(n)
+        llr = 2.0 * (a * d[:, v] - nn) - (a * a * energy[:, v] - 2.0 * a * br + rr)
+        stuck = _pick(llr, a)
+        w0 = 2 * m + nu
+        return lin(0, m), lin(m, 2 * m), stuck, lin(w0, w0 + nw), lin(w0 + nw, w0 + 2 * nw)
 
     def freed(self, sig: Signatures, valve: int, held: float) -> tuple[float, int]:
         """A valve the filter holds at ``held`` has been following its command since some
@@ -219,6 +249,17 @@ class GlrBank:
         llr = 2.0 * size * self._d[:n, tag] - size * size * sig.energy[:n, tag]
         lag = int(np.argmax(llr))
         return float(llr[lag]), lag
+
+    def stuck_offset(self, n: int) -> np.ndarray:
+        """For each onset l scans ago (l < n) and valve: the command of the scan before the
+        onset minus the onset's own (zero for the oldest onset, whose predecessor is gone)."""
+        a = np.zeros((n, self.nu))
+        a[: n - 1] = self._u[1:n] - self._u[: n - 1]
+        return a
+
+    def energy_since(self, lag: int) -> float:
+        """The whitened innovations' energy from the onset ``lag`` scans ago to now."""
+        return float(self._e2[lag])
 
     def onset_command(self, lag: int) -> np.ndarray:
         """The commands at the onset ``lag`` scans ago."""

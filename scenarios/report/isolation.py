@@ -1,0 +1,282 @@
+"""Fault isolation measured (``tep-asm study detection --matrix`` and ``--fault-free``).
+
+The isolation matrix injects one fault at a time into the closed loop under the baseline
+regulatory layer (the layer the fdi configurations supervise): every continuous XMEAS
+with a bias of each sign, a drift of each sign and a freeze, every XMV stuck, at the
+base case and again under a process disturbance (IDV 1 and IDV 4 from 1 h). The fault
+enters at 2 h and the record runs 1 h past it (1.5 h for a stuck valve, whose evidence
+grows only as its loop moves the command). Magnitudes are the isolation criterion's:
+a bias of 5 measurement-noise standard deviations, a drift that reaches that in 1 h.
+Two methods read the measured record only: the model-based ``estimation.fdi`` and the
+data-driven ``estimation.svi`` (trained on fault-free runs of seeds no suite uses).
+
+The fault-free runs: every IDV 1-28 from 1 h over 48 h, and the first suite's 39
+episodes under the baseline (its scenarios' disturbances and set-point orders, nobody
+acting), each filtered scan by scan; what either method isolates there is false.
+
+This reads the scenario and its injected fault, so it lives in the benchmark's report
+layer; the methods never see them.
+"""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from estimation import svi
+from estimation.fdi import FdiEstimator, FdiSettings
+from tep_casadi import constants as k
+from tep_casadi import tags
+from tep_casadi.disturbances import STEP_H, IdvEvent, IdvSchedule
+from tep_casadi.faults import Fault, FaultKind, FaultSchedule
+from tep_casadi.files import atomic_write
+from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN, ClosedLoopSimulator, ScanRecord
+from tep_casadi.regulatory.controller import BASELINE
+
+ONSET_H = 2.0
+AFTER_H = 1.0
+AFTER_VALVE_H = 1.5
+IDV_ONSET_H = 1.0
+CRITERION_H = 0.5  # isolated to the right tag and kind within this of onset
+CRITERION_SIGMAS = 5.0  # a bias of this many noise deviations; a drift that reaches it in 1 h
+SUSTAINED_H = 0.25  # a false isolation that lasts this long counts
+CONDITIONS = (0, 1, 4)  # base case, IDV 1, IDV 4
+TRAINING_SEEDS = (101, 102, 103)  # the comparator's fault-free training runs; no suite uses them
+TRAINING_H = 24.0
+NOISE = dict(zip(tags.XMEAS.names, k.XMEAS_NOISE_STD))
+
+
+@dataclass(frozen=True)
+class Case:
+    tag: str
+    kind: FaultKind
+    sign: int  # +1 / -1 for a bias or drift, 0 otherwise
+    idv: int  # 0: the base case
+
+    @property
+    def magnitude(self) -> float:
+        if self.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT):
+            return self.sign * CRITERION_SIGMAS * NOISE[self.tag]  # a drift: per hour
+        return 0.0
+
+    @property
+    def fault(self) -> Fault:
+        return Fault(self.kind, self.tag, ONSET_H, None, self.magnitude)
+
+    @property
+    def criterion(self) -> bool:
+        """Whether the isolation criterion covers it (a bias or a drift)."""
+        return self.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT)
+
+
+@dataclass(frozen=True)
+class Row:
+    tag: str
+    kind: str
+    sign: int
+    idv: int
+    magnitude: float
+    truth: float  # the true size at onset + the criterion's window: bias, rate, held reading or position
+    # model-based
+    isolated_h: float | None  # delay from onset to the right tag and kind first held (None: never)
+    first_tag: str | None  # what it isolated first, and when (delay)
+    first_kind: str | None
+    first_h: float | None
+    wrong_before: bool  # another instrument was held before the right one (or instead)
+    magnitude: float | None
+    magnitude_error: float | None  # relative, at onset + CRITERION_H (or at isolation, if later)
+    onset_error_h: float | None
+    # data-driven
+    svi_variable: str | None
+    svi_h: float | None
+    svi_magnitude_error: float | None
+
+    @property
+    def met(self) -> bool:
+        return self.isolated_h is not None and self.isolated_h <= CRITERION_H + 1e-9 and not self.wrong_before
+
+
+def cases() -> list[Case]:
+    out = []
+    for idv in CONDITIONS:
+        for t in tags.CONTINUOUS:
+            for kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT):
+                out += [Case(t, kind, s, idv) for s in (1, -1)]
+            out.append(Case(t, FaultKind.SENSOR_FREEZE, 0, idv))
+        out += [Case(v, FaultKind.VALVE_STUCK, 0, idv) for v in tags.XMV.names]
+    return out
+
+
+def _schedule(idv: int) -> IdvSchedule:
+    return IdvSchedule((IdvEvent(idv, 1.0, IDV_ONSET_H),) if idv else ())
+
+
+class _Readers:
+    """Both methods fed scan by scan from a recorded closed loop."""
+
+    def __init__(self, sim: ClosedLoopSimulator, settings: FdiSettings | None = None) -> None:
+        self.sim = sim
+        self.fdi = FdiEstimator(settings)
+        self.svi = svi.SviMonitor(comparator())
+
+    def run(self, rec: ScanRecord, each) -> None:
+        first = int(rec.steps[0]) - 1
+        offs = np.arange(1, STEPS_PER_SCAN + 1)
+        for i in range(rec.steps.size // STEPS_PER_SCAN):
+            start, rows = first + i * STEPS_PER_SCAN, slice(i * STEPS_PER_SCAN, (i + 1) * STEPS_PER_SCAN)
+            g = offs[self.sim.plant.gas_due[start + offs]]
+            p = offs[self.sim.plant.product_due[start + offs]]
+            self.fdi.step(rec.xmv[rows][0], rec.y[rows][-1], int(g[0]) if g.size else None,
+                          int(p[0]) if p.size else None)
+            self.svi.step(svi.sample(rec.y[rows][-1], rec.xmv[rows][0]))
+            each(self)
+
+
+@lru_cache(maxsize=1)
+def comparator() -> svi.PcaModel:
+    """The data-driven model, fitted to fault-free baseline runs at the base case with
+    seeds no suite uses (measurement noise differs, the process is the same)."""
+    records = []
+    for seed in TRAINING_SEEDS:
+        sim = ClosedLoopSimulator(IdvSchedule(()), horizon_h=TRAINING_H + 0.1, configuration=BASELINE,
+                                  noise_seed=float(seed))
+        rec = sim.run(int(round(TRAINING_H / SCAN_H)))
+        ends = (rec.steps % STEPS_PER_SCAN) == 0
+        starts = np.flatnonzero(ends) - (STEPS_PER_SCAN - 1)
+        records.append(svi.sample(rec.y[ends], rec.xmv[np.maximum(starts, 0)]))
+    return svi.fit(records)
+
+
+def _truth(case: Case, sim: ClosedLoopSimulator) -> float:
+    """The injected size: the bias, the rate, or what the fault layer holds (the reading
+    shown at onset, the valve's position at onset)."""
+    if case.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT):
+        return case.magnitude
+    return float(sim.held_values[0])
+
+
+def run_case(case: Case, seed: int = 1) -> Row:
+    hours = ONSET_H + (AFTER_VALVE_H if case.kind is FaultKind.VALVE_STUCK else AFTER_H)
+    sim = ClosedLoopSimulator(_schedule(case.idv), horizon_h=hours + 0.1, configuration=BASELINE,
+                              noise_seed=float(seed), faults=FaultSchedule((case.fault,)))
+    rec = sim.run(int(round(hours / SCAN_H)))
+    state = {"right": None, "first": None, "wrong": False, "mag": None, "onset": None, "svi": None}
+
+    def each(r: _Readers) -> None:
+        now = r.fdi.time_h
+        for f in r.fdi.isolated():
+            if state["first"] is None:
+                state["first"] = (f.tag, f.kind.value, now - ONSET_H)
+            right = f.tag == case.tag and f.kind is case.kind
+            if right and state["right"] is None:
+                state["right"], state["onset"] = now - ONSET_H, f.onset_h - ONSET_H
+            if not right and f.tag != case.tag and state["right"] is None:
+                state["wrong"] = True
+        if state["right"] is not None and state["mag"] is None and now >= ONSET_H + CRITERION_H - 1e-9:
+            f = next((g for g in r.fdi.isolated() if g.tag == case.tag and g.kind is case.kind), None)
+            state["mag"] = None if f is None else f.magnitude
+        if state["svi"] is None and r.svi.finding is not None:
+            state["svi"] = r.svi.finding
+
+    readers = _Readers(sim)
+    readers.run(rec, each)
+    if state["right"] is not None and state["mag"] is None:  # isolated after the window: its size at the end
+        f = next((g for g in readers.fdi.isolated() if g.tag == case.tag and g.kind is case.kind), None)
+        state["mag"] = None if f is None else f.magnitude
+    truth = _truth(case, sim)
+    err = None if state["mag"] is None else abs(state["mag"] - truth) / max(abs(truth), 1e-12)
+    found = state["svi"]
+    svi_h = None if found is None else found.since_scan * SCAN_H + SCAN_H - ONSET_H
+    svi_err = None
+    if found is not None and found.variable == case.tag and case.criterion:
+        svi_err = abs(found.size - truth) / abs(truth)
+    first = state["first"]
+    return Row(case.tag, case.kind.value, case.sign, case.idv, case.magnitude, truth,
+               None if state["right"] is None else round(state["right"], 4),
+               None if first is None else first[0], None if first is None else first[1],
+               None if first is None else round(first[2], 4), state["wrong"],
+               state["mag"], None if err is None else round(err, 4),
+               None if state["onset"] is None else round(state["onset"], 4),
+               None if found is None else found.variable, None if svi_h is None else round(svi_h, 4),
+               None if svi_err is None else round(svi_err, 4))
+
+
+def _run_case(case: Case) -> Row:
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        return run_case(case)
+
+
+def matrix(out: Path, workers: int = 2, only: list[Case] | None = None) -> list[Row]:
+    todo = only if only is not None else cases()
+    with ProcessPoolExecutor(workers) as pool:
+        rows = list(pool.map(_run_case, todo))
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "isolation_matrix.json", json.dumps({"rows": [asdict(r) for r in rows]}, indent=0))
+    atomic_write(out / "isolation_matrix.md", matrix_table(rows))
+    return rows
+
+
+def _d(v, f="{:.2f}") -> str:
+    return "-" if v is None else f.format(v)
+
+
+def matrix_table(rows: list[Row]) -> str:
+    crit = [r for r in rows if r.kind in (FaultKind.SENSOR_BIAS.value, FaultKind.SENSOR_DRIFT.value)]
+    met = sum(r.met for r in crit)
+    lines = [f"Criterion (bias of {CRITERION_SIGMAS:g} noise deviations, or a drift reaching it in 1 h, isolated "
+             f"to the right tag and kind within {CRITERION_H:g} h): {met}/{len(crit)} "
+             f"({met / max(len(crit), 1):.3f}).", "",
+             "| condition | tag | kind | sign | isolated after (h) | first isolated | magnitude error | "
+             "onset error (h) | PCA/SVI isolated | after (h) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        first = "-" if r.first_tag is None else f"{r.first_tag} {r.first_kind} ({r.first_h:.2f} h)"
+        lines.append(f"| {'base' if r.idv == 0 else f'IDV {r.idv}'} | {r.tag} | {r.kind} | "
+                     f"{'+' if r.sign > 0 else '-' if r.sign < 0 else ''} | {_d(r.isolated_h)} | {first} | "
+                     f"{_d(r.magnitude_error, '{:.3f}')} | {_d(r.onset_error_h)} | {r.svi_variable or '-'} | "
+                     f"{_d(r.svi_h)} |")
+    return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class FaultFreeRow:
+    """One fault-free run: everything either method isolated, and the sustained ones."""
+
+    label: str
+    ran_h: float
+    fdi: list[tuple[str, str, float, float]]  # (tag, kind, from h, to h)
+    fdi_sustained: int
+    fdi_held_h: float  # hours any false isolation was held
+    svi: str | None  # what the comparator isolated, if anything
+    svi_h: float | None
+
+
+def fault_free_run(label: str, sim: ClosedLoopSimulator, rec: ScanRecord) -> FaultFreeRow:
+    held: dict[tuple[str, str], float] = {}
+    spans: list[tuple[str, str, float, float]] = []
+
+    def each(r: _Readers) -> None:
+        now = r.fdi.time_h
+        cur = {(f.tag, f.kind.value) for f in r.fdi.isolated()}
+        for key in cur - set(held):
+            held[key] = now
+        for key in set(held) - cur:
+            spans.append((*key, held.pop(key), now))
+
+    readers = _Readers(sim)
+    readers.run(rec, each)
+    end = readers.fdi.time_h
+    spans += [(*key, t0, end) for key, t0 in held.items()]
+    found = readers.svi.finding
+    return FaultFreeRow(label, round(end, 3), [(a, b, round(c, 3), round(d, 3)) for a, b, c, d in spans],
+                        sum(d - c >= SUSTAINED_H - 1e-9 for _a, _b, c, d in spans),
+                        round(sum(d - c for _a, _b, c, d in spans), 3),
+                        None if found is None else found.variable,
+                        None if found is None else round(found.since_scan * SCAN_H, 3))

@@ -1,0 +1,209 @@
+"""Fault detection and isolation (estimation.fdi, estimation.glr): the GLR's arithmetic
+against its definitions, its signatures against what a faulted plant does to the filter's
+innovations, and isolation, correction and release of each kind of fault on runs of the
+closed loop. The isolation matrix over every tag is the slow tier's and the study's
+(tests/test_fdi_matrix.py, docs/estimation.md "Fault isolation")."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from estimation import ekf as E
+from estimation.fdi import FdiEstimator, FdiSettings
+from estimation.glr import GlrBank, signatures
+from tep_casadi import constants as k
+from tep_casadi import tags
+from tep_casadi.disturbances import IdvSchedule
+from tep_casadi.faults import Fault, FaultKind, FaultSchedule
+from tep_casadi.regulatory.closed_loop import SCAN_H, ClosedLoopSimulator
+from tep_casadi.regulatory.controller import BASELINE
+
+NOISE = dict(zip(tags.XMEAS.names, k.XMEAS_NOISE_STD))
+
+
+def _bank_case(seed: int = 1):
+    rng = np.random.default_rng(seed)
+    n, m, nu, window = 30, 5, 3, 12
+    phi = np.eye(n) * 0.9 + rng.normal(size=(n, n)) * 0.01
+    K = rng.normal(size=(n, m)) * 0.05
+    H = rng.normal(size=(m, n)) * 0.3
+    S = np.eye(m) * 2 + 0.1
+    G = rng.normal(size=(n, nu)) * 0.3
+    sig = signatures(phi, K, H, S, G, window, np.zeros((n, 0)), np.zeros(0, bool), np.zeros((m, 0)))
+    bank = GlrBank(m, nu, 0, window)
+    eps, u = rng.normal(size=(20, m)), np.cumsum(rng.normal(size=(20, nu)), axis=0)
+    for i in range(20):
+        bank.step(sig, eps[i], u[i])
+    return sig, bank, eps, u, m
+
+
+def test_the_stuck_valve_terms_are_the_sums_they_stand_for():
+    """N, R, Br and Bs of every onset, from the running correlations and the Gram forms,
+    against the direct sums over rho (the response to the commands' moves since onset)."""
+    sig, bank, eps, u, m = _bank_case()
+    step = sig.linear[:, :, 2 * m:]
+    impulse = np.diff(np.concatenate([np.zeros((1,) + step.shape[1:]), step]), axis=0)
+    nn, br, rr = bank._valve_terms(sig)
+    k_now = eps.shape[0] - 1
+    for j in range(step.shape[2]):
+        for lag in range(sig.window):
+            th = k_now - lag
+            N = R = Br = Bs = 0.0
+            for kp in range(th, k_now + 1):
+                rho = sum(impulse[kp - i][:, j] * (u[i, j] - u[th, j]) for i in range(th, kp + 1))
+                N += rho @ eps[kp]
+                R += rho @ rho
+                Br += step[kp - th][:, j] @ rho
+                Bs += step[kp - th][:, j] @ eps[kp]
+            assert np.allclose([N, R, Br, Bs], [nn[lag, j], rr[lag, j], br[lag, j], bank._d[lag, 2 * m + j]])
+
+
+def test_a_replay_under_the_same_signatures_gives_the_running_sums():
+    sig, bank, *_ = _bank_case(2)
+    before = bank._d.copy()
+    bank.replay(sig)
+    assert np.allclose(before, bank._d, rtol=1e-12, atol=1e-12)
+
+
+def test_the_bias_glr_of_a_pure_signature_is_its_energy():
+    """Whitened innovations that are exactly b times a bias's step response from some onset:
+    the best onset is that one, the fitted size is b and the statistic is b^2 times the
+    signature's energy."""
+    sig, _bank, _eps, _u, m = _bank_case(3)
+    bank = GlrBank(m, 3, 0, sig.window)
+    b, j, onset, scans = 2.5, 1, 4, 10
+    for i in range(scans):
+        eps = b * sig.linear[i - onset, :, j] if i >= onset else np.zeros(m)
+        bank.step(sig, eps, np.zeros(3))
+    best = bank.best(sig)[0]
+    lag = scans - 1 - onset
+    assert best.lag[j] == lag
+    assert best.size[j] == pytest.approx(b, rel=1e-12)
+    assert best.llr[j] == pytest.approx(b * b * sig.energy[lag, j], rel=1e-12)
+
+
+def _run(faults=(), hours=3.0, seed=1, settings=None, idv=()):
+    sim = ClosedLoopSimulator(IdvSchedule(tuple(idv)), horizon_h=hours + 0.1, configuration=BASELINE,
+                              noise_seed=float(seed), faults=FaultSchedule(tuple(faults)))
+    rec = sim.run(int(round(hours / SCAN_H)))
+    fdi = FdiEstimator(settings)
+    first = int(rec.steps[0]) - 1
+    offs = np.arange(1, E.STEPS_PER_SCAN + 1)
+    timeline = []
+    for i in range(rec.steps.size // E.STEPS_PER_SCAN):
+        start, rows = first + i * E.STEPS_PER_SCAN, slice(i * E.STEPS_PER_SCAN, (i + 1) * E.STEPS_PER_SCAN)
+        g, p = offs[sim.plant.gas_due[start + offs]], offs[sim.plant.product_due[start + offs]]
+        fdi.step(rec.xmv[rows][0], rec.y[rows][-1], int(g[0]) if g.size else None, int(p[0]) if p.size else None)
+        timeline.append((fdi.time_h, fdi.isolated()))
+    return fdi, timeline, rec
+
+
+def _first(timeline, tag, kind):
+    return next(((t, f) for t, iso in timeline for f in iso if f.tag == tag and f.kind is kind), (None, None))
+
+
+def test_signatures_predict_what_a_bias_does_to_the_innovations():
+    """The kernel of a 5-sigma reactor-level bias against the difference of the innovations
+    of a faulted and a fault-free run with the same noise: the filter's error dynamics are
+    the fault's only way into the innovations (the loop's reaction is in the commands both
+    the plant and the filter see)."""
+    probes = []
+    for faults in ((), (Fault(FaultKind.SENSOR_BIAS, "reactor_level", 2.0, None, 5 * NOISE["reactor_level"]),)):
+        sim = ClosedLoopSimulator(IdvSchedule(()), horizon_h=2.6, configuration=BASELINE, noise_seed=1.0,
+                                  faults=FaultSchedule(faults))
+        rec = sim.run(250)
+        fdi = FdiEstimator(FdiSettings(tags=("d_feed",), valves=()))  # tests nothing that could fire here
+        first, offs = int(rec.steps[0]) - 1, np.arange(1, 21)
+        innov, sig = [], None
+        for i in range(250):
+            start, rows = first + i * 20, slice(i * 20, (i + 1) * 20)
+            g, p = offs[sim.plant.gas_due[start + offs]], offs[sim.plant.product_due[start + offs]]
+            fdi.step(rec.xmv[rows][0], rec.y[rows][-1], int(g[0]) if g.size else None, int(p[0]) if p.size else None)
+            innov.append(fdi._sig.whiten(fdi._ekf.innovation))
+            if i == 198:
+                sig = fdi._sig
+        probes.append((np.array(innov), sig))
+    (clean, sig), (faulted, _) = probes
+    j = tags.CONTINUOUS.index("reactor_level")
+    onset = 199  # the scan whose reading first carries the bias (2.0 h)
+    seen = (faulted - clean)[onset:onset + 50]
+    expected = sig.linear[:50, :, j] * 5 * NOISE["reactor_level"]  # the step response, lag by lag
+    assert np.linalg.norm(seen - expected) <= 0.05 * np.linalg.norm(seen)
+
+
+@pytest.mark.parametrize("kind, tag, magnitude", [
+    (FaultKind.SENSOR_BIAS, "reactor_pressure", -300.0),  # a thousand noise sigmas: the gate, then the bias state
+    (FaultKind.SENSOR_BIAS, "stripper_level", 5 * NOISE["stripper_level"]),
+    (FaultKind.SENSOR_FREEZE, "separator_pressure", 0.0),
+])
+def test_a_transmitter_fault_is_isolated_with_its_onset_and_size(kind, tag, magnitude):
+    onset = 1.5
+    fdi, timeline, rec = _run((Fault(kind, tag, onset, None, magnitude),), hours=2.2)
+    t, f = _first(timeline, tag, kind)
+    assert t is not None and t - onset <= 0.1, f"isolated at {t}"
+    assert abs(f.onset_h - onset) <= 0.03
+    others = {(g.tag, g.kind) for _t, iso in timeline for g in iso} - {(tag, kind)}
+    assert not others, f"also isolated: {others}"
+    final = fdi.isolated()[0]
+    if kind is FaultKind.SENSOR_FREEZE:  # the reading it showed at onset, exactly
+        i0 = int(round(onset / 0.0005))
+        assert final.magnitude == rec.y[np.searchsorted(rec.steps, i0) - 1, tags.XMEAS.index(tag)]
+    else:
+        assert abs(final.magnitude - magnitude) <= 0.25 * abs(magnitude)
+
+
+def test_a_stuck_valve_is_isolated_at_its_position():
+    fdi, timeline, rec = _run((Fault(FaultKind.VALVE_STUCK, "separator_underflow", 1.5),), hours=2.5)
+    t, f = _first(timeline, "separator_underflow", FaultKind.VALVE_STUCK)
+    assert t is not None and t - 1.5 <= 0.5
+    true_pos = rec.xmv[np.searchsorted(rec.steps, int(round(1.5 / 0.0005))), tags.XMV.index("separator_underflow")]
+    assert abs(f.magnitude - true_pos) <= 0.5
+
+
+def test_the_corrected_estimate_reads_the_plant_not_the_transmitter():
+    """A 300-kPa low reactor-pressure transmitter: after isolation the estimate's pressure
+    is the true one (the model's output of the estimated state), and the bias state holds
+    the offset."""
+    fdi, _timeline, rec = _run((Fault(FaultKind.SENSOR_BIAS, "reactor_pressure", 1.0, None, -300.0),), hours=1.6)
+    est = fdi.estimate()
+    true = rec.true[-1, tags.TRUE_OUTPUTS.index("reactor_pressure_true")]
+    y_model = E._outputs()(est.x, np.array([est.disturbances[s.signal] for s in E.ESTIMATED_DISTURBANCES]))[0][0]
+    assert abs(y_model[tags.XMEAS.index("reactor_pressure")] - true) <= 3.0
+    assert abs(est.sensor_bias["reactor_pressure"] + 300.0) <= 3.0
+    assert fdi.restarts == 0
+
+
+@pytest.mark.parametrize("kind, tag, magnitude", [
+    (FaultKind.SENSOR_BIAS, "reactor_pressure", -200.0),
+    (FaultKind.SENSOR_FREEZE, "stripper_level", 0.0),
+    (FaultKind.VALVE_STUCK, "reactor_cooling_water_flow", 0.0),
+])
+def test_an_instrument_that_recovers_is_released(kind, tag, magnitude):
+    fdi, timeline, _rec = _run((Fault(kind, tag, 1.2, 1.8, magnitude),), hours=2.6)
+    t, _f = _first(timeline, tag, kind)
+    assert t is not None and t < 1.8
+    held_after = [tt for tt, iso in timeline if tt > 1.8 and any(g.tag == tag for g in iso)]
+    assert held_after and max(held_after) <= 1.8 + 0.3, f"still held at {max(held_after)} h"
+    assert not fdi.isolated()
+
+
+def test_a_fault_free_run_isolates_nothing():
+    _fdi, timeline, _rec = _run((), hours=4.0, seed=7)
+    assert not [iso for _t, iso in timeline if iso]
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"false_alarm_per_scan": -0.1}, "false_alarm_per_scan"),
+    ({"false_alarm_per_scan": 1.5}, "false_alarm_per_scan"),
+    ({"threshold": -3.0}, "threshold"),
+    ({"isolation_odds": 0.5}, "isolation_odds"),
+    ({"confirm_scans": 0}, "confirm_scans"),
+    ({"tags": ("reactor_pressure", "no_such_tag")}, "'no_such_tag' is not an XMEAS tag"),
+    ({"tags": ("product_g",)}, "analyzer"),
+    ({"valves": ("not_a_valve",)}, "not an XMV"),
+    ({"window_h": 0.001}, "window_h"),
+])
+def test_settings_out_of_range_are_refused_by_name(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        FdiSettings(**kwargs)
