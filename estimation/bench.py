@@ -57,3 +57,51 @@ def run_estimation_benchmark() -> dict[str, float]:
     return {"ekf_step_ms": round(t_ekf * 1e3, 3), "whatif_6h_ms": round(one * 1e3, 2),
             "whatif_6h_3p6s_step_ms": round(coarse * 1e3, 2), "batch_16x6h_ms": round(batch * 1e3, 1),
             "batch_16x6h_over_one": round(batch / one, 2), "sixteen_alone_16x6h_ms": round(alone * 1e3, 1)}
+
+
+def run_fdi_benchmark(rounds: int = 5, scans: int = 100) -> dict[str, float]:
+    """One scan of the fault-isolating estimator (the fault-aware filter and every test)
+    beside one scan of the plain ``PlantEKF`` on the same record (the base case under the
+    reference controller, past the filters' start-up), interleaved ``rounds`` times so that
+    the shared machine's load falls on both alike; median, fastest and slowest per scan of
+    each, and their ratio per round. Memory per episode: what the estimator holds after
+    filtering the record (its window of scans, checkpoints, accumulators and signatures;
+    bounded by the window, so the same after 48 h), measured with tracemalloc."""
+    import statistics
+    import tracemalloc
+
+    from estimation.fdi import FdiEstimator
+
+    n_warm = WARM_UP_STEPS // 20
+    sim = ClosedLoopSimulator(IdvSchedule(), horizon_h=(n_warm + rounds * scans) * 0.01 + 0.1, configuration=REFERENCE)
+    rec = sim.advance(n_warm + rounds * scans)
+    due = (sim.plant.gas_due, sim.plant.product_due)
+    warm = slice(0, WARM_UP_STEPS)
+    ekf = PlantEKF()
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    fdi = FdiEstimator()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        filter_record(ekf, rec.steps[warm], rec.y[warm], rec.xmv[warm], *due)
+        fdi.filter_record(rec.steps[warm], rec.y[warm], rec.xmv[warm], *due, rec.diagnostics[:n_warm])
+        held_mb = (tracemalloc.get_traced_memory()[0] - before) / 1e6
+        tracemalloc.stop()
+        t_ekf, t_fdi = [], []
+        for r in range(rounds):
+            rows = slice(WARM_UP_STEPS + r * scans * 20, WARM_UP_STEPS + (r + 1) * scans * 20)
+            diag = rec.diagnostics[n_warm + r * scans:n_warm + (r + 1) * scans]
+            t0 = time.perf_counter()
+            filter_record(ekf, rec.steps[rows], rec.y[rows], rec.xmv[rows], *due)
+            t1 = time.perf_counter()
+            fdi.filter_record(rec.steps[rows], rec.y[rows], rec.xmv[rows], *due, diag)
+            t2 = time.perf_counter()
+            t_ekf.append((t1 - t0) / scans)
+            t_fdi.append((t2 - t1) / scans)
+    ratios = [b / a for a, b in zip(t_ekf, t_fdi)]
+    ms = lambda v: round(v * 1e3, 3)  # noqa: E731
+    return {"fdi_ekf_step_ms": ms(statistics.median(t_ekf)), "fdi_ekf_step_ms_min": ms(min(t_ekf)),
+            "fdi_ekf_step_ms_max": ms(max(t_ekf)), "fdi_step_ms": ms(statistics.median(t_fdi)),
+            "fdi_step_ms_min": ms(min(t_fdi)), "fdi_step_ms_max": ms(max(t_fdi)),
+            "fdi_over_ekf": round(statistics.median(ratios), 2), "fdi_over_ekf_min": round(min(ratios), 2),
+            "fdi_over_ekf_max": round(max(ratios), 2), "fdi_memory_mb": round(held_mb, 1)}

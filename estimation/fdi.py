@@ -522,6 +522,16 @@ class FdiEstimator:
     def held_faults(self) -> HeldFaults:
         return HeldFaults(tuple(f.held() for f in self.isolated()))
 
+    def signature_energy(self) -> np.ndarray:
+        """The current signatures' cumulative energy, lag by lag (window, hypotheses: a
+        unit bias on each continuous XMEAS, a unit drift per hour on each, a unit held
+        deviation of each valve, a unit step and ramp of each disturbance): a fault of size
+        b on hypothesis i, present for l + 1 scans, has the expected log-likelihood ratio
+        b^2 energy[l, i] - the model's detectability of it at this operating point."""
+        if self._sig is None:
+            self._refresh()
+        return self._sig.energy.copy()
+
     def process_changes(self) -> tuple[ProcessChange, ...]:
         """The changes of the process the filter has taken in (each channel estimated
         from then on), in the order found."""
@@ -803,8 +813,14 @@ class FdiEstimator:
         self._streak = (lead.who if conf is not None else None, count)
         if count < self.settings.confirm_scans:
             return
-        if lead.kind is None:  # a change of the process: the filter takes it in
-            self._changes += (ProcessChange(lead.tag, lead.shape, lead.size, lead.onset, now),)
+        if lead.kind is None:
+            # a change of the process: the filter takes it in, on every channel the tests
+            # cannot tell from the leading one (within the isolation margin of it): taking
+            # in one more nuisance is harmless, leaving out the true channel is not
+            group = [c for c in cands if c.kind is None and lead.llr - c.llr < self._margin]
+            for c in group:
+                if c.tag not in {x.signal for x in self._changes} or c is lead:
+                    self._changes += (ProcessChange(c.tag, c.shape, c.size, c.onset, now),)
             self._after_change()
             return
         t, kind, onset, size = lead.tag, lead.kind, lead.onset, lead.size

@@ -273,6 +273,12 @@ def _rows(r: dict) -> list[Row]:
     rows = [
         Row("one EKF step (one 36-s scan)", r["ekf_step_ms"], "ms", "<= 0.3 ms", r["ekf_step_ms"] <= 0.3,
             hps(0.01, r["ekf_step_ms"] / 1e3)),
+        Row(f"fault isolation per scan (the fault-aware filter and every test) / the plain EKF step, interleaved; "
+            f"median of {r['fdi_rounds']} rounds, range {r['fdi_over_ekf_min']}-{r['fdi_over_ekf_max']}; "
+            f"{r['fdi_step_ms']} ms against {r['fdi_ekf_step_ms']} ms", r["fdi_over_ekf"], "x", "<= 2x",
+            r["fdi_over_ekf"] <= 2.0, hps(0.01, r["fdi_step_ms"] / 1e3)),
+        Row("fault isolation's memory per episode (its window of scans, checkpoints, tests)", r["fdi_memory_mb"],
+            "MB", "-", None),
         Row("48-h scripted episode (EKF shadow) / the reference alone, same run", r["scripted_over_reference"],
             "x", "<= 4x", r["scripted_over_reference"] <= 4.0, hps(48.0, r["scripted_episode_48h_s"])),
         Row("one 6-h shadow rollout (1.8-s step)", r["whatif_6h_ms"], "ms", "<= 10 ms", r["whatif_6h_ms"] <= 10.0,
@@ -331,16 +337,20 @@ def _rows(r: dict) -> list[Row]:
     return rows
 
 
+FDI_ROUNDS = 5  # interleaved rounds of 100 scans each (estimation.bench.run_fdi_benchmark)
+
+
 def run_all(hours: float = 2.0, repeats: int = 1, compile_fresh: bool = False,
             campaigns: list[Path] | None = None) -> dict:
     """Every figure, in one process (and its children), as one JSON-able document."""
     from asm.bench import run_asm_benchmark
-    from estimation.bench import run_estimation_benchmark
+    from estimation.bench import run_estimation_benchmark, run_fdi_benchmark
     from tep_casadi.bench import run_benchmark
 
     r: dict = fresh_compile() if compile_fresh else {}  # first: the children's peak memory is a maximum
     r.update(run_benchmark(hours=hours))
     r.update(run_estimation_benchmark())
+    r.update(run_fdi_benchmark(FDI_ROUNDS), fdi_rounds=FDI_ROUNDS)
     asm = run_asm_benchmark()
     r.update(validation_ms=asm.validation_ms, validation_in_episode_ms=asm.validation_in_episode_ms,
              summary_ms=asm.summary_ms)

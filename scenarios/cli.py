@@ -35,14 +35,51 @@ from scenarios.episode import simulator_for
 from scenarios.model import CampaignError, load_suite
 
 
+def _fdi_settings(args: argparse.Namespace):
+    """The FDI settings the flags give (estimation.fdi.FdiSettings), or one line naming
+    the one out of range."""
+    from estimation.fdi import FdiSettings
+
+    split = lambda v: None if v is None else tuple(t for t in v.split(",") if t)  # noqa: E731
+    kw = {k: v for k, v in (("false_alarm_per_scan", args.fdi_false_alarm), ("threshold", args.fdi_threshold),
+                            ("isolation_odds", args.fdi_odds), ("tags", split(args.fdi_tags)),
+                            ("valves", split(args.fdi_valves))) if v is not None}
+    try:
+        return FdiSettings(**kw)
+    except ValueError as exc:
+        raise plant_cli.BadInput(str(exc)) from None
+
+
 def _cmd_detection(args: argparse.Namespace) -> int:
     from scenarios.report.detection import study as detection_study
+    from scenarios.report import isolation
 
+    settings = _fdi_settings(args)
+    workers = STUDY_WORKERS if args.workers is None else args.workers
+    if workers < 1:
+        raise plant_cli.BadInput(f"argument --workers: must be at least 1, not {workers}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise plant_cli.BadInput(f"argument --out: cannot create {out}: {exc.strerror}") from None
+    if args.matrix or args.fault_free:
+        if args.matrix:
+            rows = isolation.matrix(out, workers, settings=settings)
+            print(Path(out, "isolation_matrix.md").read_text(), end="")
+            print(f"{len(rows)} injected faults", file=sys.stderr)
+        if args.fault_free:
+            rows = isolation.fault_free(out, workers, settings=settings)
+            print(Path(out, "fault_free.md").read_text(), end="")
+            print(f"{len(rows)} fault-free runs", file=sys.stderr)
+        return 0
     suite = load_suite(Path(args.suite))
     if not any(s.faults for s in suite.scenarios):
         raise plant_cli.BadInput(f"--suite {args.suite}: no scenario has an I/O fault to detect")
-    rows = detection_study(suite, Path(args.out))
-    print(Path(args.out, "detection.md").read_text(), end="")
+    rows = detection_study(suite, out, settings=settings, workers=workers)
+    print(Path(out, "detection.md").read_text(), end="")
     print(f"{len(rows)} episodes", file=sys.stderr)
     return 0
 
@@ -487,10 +524,26 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("--out", default=None, help="output directory (default: CAMPAIGN/validator_study; "
                                                  "with --counterfactual CAMPAIGN/validator_counterfactual)")
     val.set_defaults(func=_cmd_study)
-    det = kinds.add_parser("detection", help="the residuals' and the EKF bias states' detection delay and false flags "
-                                             "per faulted scenario of a suite (reference regulatory layer, no supervisor)")
+    det = kinds.add_parser("detection", help="fault detection measured: the residuals, the EKF bias state, the fault "
+                                             "isolation and the PCA validity index per faulted scenario of a suite "
+                                             "(reference regulatory layer, no supervisor), or --matrix, --fault-free")
     det.add_argument("--suite", default=str(BENCHMARK_V2), help="suite JSON (default: the second benchmark)")
     det.add_argument("--out", required=True, help="output directory (detection.json, detection.md)")
+    det.add_argument("--matrix", action="store_true",
+                     help="the isolation matrix instead: every continuous XMEAS biased, drifting (each sign) and "
+                          "frozen, every XMV stuck, at the base case and under IDV 1 and IDV 4 (isolation_matrix.md)")
+    det.add_argument("--fault-free", action="store_true",
+                     help="false isolations instead: IDV 1-28 over 48 h and the first suite's episodes, no "
+                          "instrument fault (fault_free.md)")
+    det.add_argument("--workers", type=int, default=None, help=f"worker processes (default: {STUDY_WORKERS})")
+    det.add_argument("--fdi-false-alarm", type=float, default=None, metavar="P",
+                     help="the fault tests' false-alarm probability per scan (default 1e-3)")
+    det.add_argument("--fdi-threshold", type=float, default=None, metavar="LLR",
+                     help="their detection threshold itself, a log-likelihood ratio (instead of --fdi-false-alarm)")
+    det.add_argument("--fdi-odds", type=float, default=None, help="the isolation odds (default 100)")
+    det.add_argument("--fdi-tags", default=None, metavar="TAG,...",
+                     help="the continuous XMEAS the tests doubt (default: all 22)")
+    det.add_argument("--fdi-valves", default=None, metavar="XMV,...", help="the valves they doubt (default: all 12)")
     det.set_defaults(func=_cmd_detection)
     snd = kinds.add_parser("soundness", help="the validator against the true counterfactual: every proposal labelled "
                                              "by rolling the true plant under it and holding")

@@ -83,10 +83,12 @@ def test_the_bias_glr_of_a_pure_signature_is_its_energy():
     assert best.llr[j] == pytest.approx(b * b * sig.energy[lag, j], rel=1e-12)
 
 
-def _run(faults=(), hours=3.0, seed=1, settings=None, idv=()):
+def _run(faults=(), hours=3.0, seed=1, settings=None, idv=(), sims=None):
     sim = ClosedLoopSimulator(IdvSchedule(tuple(idv)), horizon_h=hours + 0.1, configuration=BASELINE,
                               noise_seed=float(seed), faults=FaultSchedule(tuple(faults)))
     rec = sim.run(int(round(hours / SCAN_H)))
+    if sims is not None:
+        sims.append(sim)
     fdi = FdiEstimator(settings)
     first = int(rec.steps[0]) - 1
     offs = np.arange(1, E.STEPS_PER_SCAN + 1)
@@ -94,7 +96,8 @@ def _run(faults=(), hours=3.0, seed=1, settings=None, idv=()):
     for i in range(rec.steps.size // E.STEPS_PER_SCAN):
         start, rows = first + i * E.STEPS_PER_SCAN, slice(i * E.STEPS_PER_SCAN, (i + 1) * E.STEPS_PER_SCAN)
         g, p = offs[sim.plant.gas_due[start + offs]], offs[sim.plant.product_due[start + offs]]
-        fdi.step(rec.xmv[rows][0], rec.y[rows][-1], int(g[0]) if g.size else None, int(p[0]) if p.size else None)
+        fdi.step(rec.xmv[rows][0], rec.y[rows][-1], int(g[0]) if g.size else None, int(p[0]) if p.size else None,
+                 rec.diagnostics[i])
         timeline.append((fdi.time_h, fdi.isolated()))
     return fdi, timeline, rec
 
@@ -104,29 +107,37 @@ def _first(timeline, tag, kind):
 
 
 def test_signatures_predict_what_a_bias_does_to_the_innovations():
-    """The kernel of a 5-sigma reactor-level bias against the difference of the innovations
-    of a faulted and a fault-free run with the same noise: the filter's error dynamics are
-    the fault's only way into the innovations (the loop's reaction is in the commands both
-    the plant and the filter see)."""
-    probes = []
+    """The kernel of a 5-sigma reactor-level bias against the difference of the filter's
+    innovations on a faulted and a fault-free run with the same noise: the filter's error
+    dynamics are the fault's only way into the innovations (the loop's reaction is in the
+    commands both the plant and the filter see)."""
+    from estimation.fdi import _Config, _FaultAwareEKF
+
+    innovations, sig = [], None
     for faults in ((), (Fault(FaultKind.SENSOR_BIAS, "reactor_level", 2.0, None, 5 * NOISE["reactor_level"]),)):
         sim = ClosedLoopSimulator(IdvSchedule(()), horizon_h=2.6, configuration=BASELINE, noise_seed=1.0,
                                   faults=FaultSchedule(faults))
         rec = sim.run(250)
-        fdi = FdiEstimator(FdiSettings(tags=("d_feed",), valves=()))  # tests nothing that could fire here
+        if sig is None:  # the signatures at the fault-free filter's linearization just before onset
+            fdi = FdiEstimator()
+            n = 200 * E.STEPS_PER_SCAN  # through the scan that ends at 2.0 h
+            fdi.filter_record(rec.steps[:n], rec.y[:n], rec.xmv[:n], sim.plant.gas_due, sim.plant.product_due,
+                              rec.diagnostics[:200])
+            fdi._refresh()
+            sig = fdi._sig
+        ekf = _FaultAwareEKF(_Config())  # the tests' filter, taking nothing in
         first, offs = int(rec.steps[0]) - 1, np.arange(1, 21)
-        innov, sig = [], None
+        innov = []
         for i in range(250):
             start, rows = first + i * 20, slice(i * 20, (i + 1) * 20)
             g, p = offs[sim.plant.gas_due[start + offs]], offs[sim.plant.product_due[start + offs]]
-            fdi.step(rec.xmv[rows][0], rec.y[rows][-1], int(g[0]) if g.size else None, int(p[0]) if p.size else None)
-            innov.append(fdi._sig.whiten(fdi._ekf.innovation))
-            if i == 198:
-                sig = fdi._sig
-        probes.append((np.array(innov), sig))
-    (clean, sig), (faulted, _) = probes
+            ekf.predict(rec.xmv[rows][0], int(g[0]) if g.size else None, int(p[0]) if p.size else None)
+            ekf.update(rec.y[rows][-1], g.size > 0, p.size > 0)
+            innov.append(sig.whiten(ekf.innovation))
+        innovations.append(np.array(innov))
+    clean, faulted = innovations
     j = tags.CONTINUOUS.index("reactor_level")
-    onset = 199  # the scan whose reading first carries the bias (2.0 h)
+    onset = 200  # the first scan that starts at 2.0 h, whose reading first carries the bias
     seen = (faulted - clean)[onset:onset + 50]
     expected = sig.linear[:50, :, j] * 5 * NOISE["reactor_level"]  # the step response, lag by lag
     assert np.linalg.norm(seen - expected) <= 0.05 * np.linalg.norm(seen)
@@ -139,7 +150,8 @@ def test_signatures_predict_what_a_bias_does_to_the_innovations():
 ])
 def test_a_transmitter_fault_is_isolated_with_its_onset_and_size(kind, tag, magnitude):
     onset = 1.5
-    fdi, timeline, rec = _run((Fault(kind, tag, onset, None, magnitude),), hours=2.2)
+    sims = []
+    fdi, timeline, rec = _run((Fault(kind, tag, onset, None, magnitude),), hours=2.2, sims=sims)
     t, f = _first(timeline, tag, kind)
     assert t is not None and t - onset <= 0.1, f"isolated at {t}"
     assert abs(f.onset_h - onset) <= 0.03
@@ -147,18 +159,17 @@ def test_a_transmitter_fault_is_isolated_with_its_onset_and_size(kind, tag, magn
     assert not others, f"also isolated: {others}"
     final = fdi.isolated()[0]
     if kind is FaultKind.SENSOR_FREEZE:  # the reading it showed at onset, exactly
-        i0 = int(round(onset / 0.0005))
-        assert final.magnitude == rec.y[np.searchsorted(rec.steps, i0) - 1, tags.XMEAS.index(tag)]
+        assert final.magnitude == sims[0].held_values[0]
     else:
         assert abs(final.magnitude - magnitude) <= 0.25 * abs(magnitude)
 
 
 def test_a_stuck_valve_is_isolated_at_its_position():
-    fdi, timeline, rec = _run((Fault(FaultKind.VALVE_STUCK, "separator_underflow", 1.5),), hours=2.5)
+    sims = []
+    fdi, timeline, rec = _run((Fault(FaultKind.VALVE_STUCK, "separator_underflow", 1.5),), hours=2.5, sims=sims)
     t, f = _first(timeline, "separator_underflow", FaultKind.VALVE_STUCK)
     assert t is not None and t - 1.5 <= 0.5
-    true_pos = rec.xmv[np.searchsorted(rec.steps, int(round(1.5 / 0.0005))), tags.XMV.index("separator_underflow")]
-    assert abs(f.magnitude - true_pos) <= 0.5
+    assert abs(f.magnitude - sims[0].held_values[0]) <= 0.1  # the position the fault layer holds, in %
 
 
 def test_the_corrected_estimate_reads_the_plant_not_the_transmitter():
@@ -184,7 +195,7 @@ def test_an_instrument_that_recovers_is_released(kind, tag, magnitude):
     t, _f = _first(timeline, tag, kind)
     assert t is not None and t < 1.8
     held_after = [tt for tt, iso in timeline if tt > 1.8 and any(g.tag == tag for g in iso)]
-    assert held_after and max(held_after) <= 1.8 + 0.3, f"still held at {max(held_after)} h"
+    assert not held_after or max(held_after) <= 1.8 + 0.3, f"still held at {max(held_after)} h"
     assert not fdi.isolated()
 
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import re
 
+import numpy as np
+
 import pytest
 
 from asm.interface import Diagnosis
@@ -57,7 +59,8 @@ def _truth(suite) -> list[re.Pattern]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("cfg, make", [("scripted", ScriptedSupervisor), ("search-oracle", SearchSupervisor)])
+@pytest.mark.parametrize("cfg, make", [("scripted", ScriptedSupervisor), ("search-oracle", SearchSupervisor),
+                                       ("scripted-fdi", ScriptedSupervisor), ("search-fdi", SearchSupervisor)])
 def test_nothing_a_supervisor_sees_names_the_scenario_its_fault_or_its_truth(cfg, make):
     suite = load_suite(BENCHMARK_V2)
     picks = {}  # one scenario of each second-suite class
@@ -84,3 +87,38 @@ def test_part_b_describes_faults_in_general_and_names_no_scenario_or_fault():
     # the diagnosis vocabulary is the one place its words may appear
     rest = text.replace(", ".join(doc["diagnoses"]), "")
     assert not [p.pattern for p in _truth(suite) if p.search(rest)]
+
+
+def test_instrument_health_is_what_the_measured_record_alone_gives():
+    """The summary's instrument_health field at every invocation of a supervised episode
+    with the fault-isolating estimate equals what an estimator of its own, fed only the
+    episode's measured record (readings, commands, the regulatory layer's diagnostics, the
+    analyzers' schedule), holds at that time: the field carries nothing of the scenario."""
+    from estimation.fdi import FdiEstimator
+    from scenarios.episode import supervised_run, simulator_for
+    from tep_casadi.regulatory.closed_loop import STEPS_PER_SCAN
+    from tep_casadi.regulatory.controller import BASELINE
+
+    suite = load_suite(BENCHMARK_V2)
+    scenario = suite.scenario("M2")
+    rec_sup = Recording(ScriptedSupervisor())
+    _result, run = supervised_run(scenario, suite.seeds[0], config("scripted-fdi"), horizon_h=5.0, supervisor=rec_sup)
+    shown = {e["time_h"]: e["summary"].get("instrument_health") for e in run.log}
+    assert any(shown.values()), "the estimator isolated nothing in the window"
+    sim = simulator_for(scenario, suite.seeds[0], BASELINE, 5.0)  # the analyzers' schedule, as the loop has it
+    fdi = FdiEstimator()
+    record = run.record
+    seen = {}
+    for i in range(record.scan_steps.size):
+        part = record.scan(i)
+        if part.steps.size < STEPS_PER_SCAN:
+            break
+        fdi.filter_record(part.steps, part.y, part.xmv, sim.plant.gas_due, sim.plant.product_due, part.diagnostics)
+        seen[round(fdi.time_h, 6)] = [(f.tag, f.kind.value, round(f.magnitude, 3)) for f in fdi.isolated()]
+    from asm.summary import HEALTH_KINDS
+
+    words = {v: k.value for k, v in HEALTH_KINDS.items()}
+    for t, entries in shown.items():
+        got = [(e["tag"], words[e["kind"]], round(e["magnitude"], 3)) for e in entries or []]
+        assert [(a, b) for a, b, _m in got] == [(a, b) for a, b, _m in seen[t]], t
+        assert np.allclose([m for *_x, m in got], [m for *_x, m in seen[t]], rtol=1e-3), t

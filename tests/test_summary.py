@@ -250,14 +250,15 @@ def test_a_built_summary_has_exactly_the_declared_shape(s1_window):
     held = Outcome(False, 5.2, "reactor_pressure_high", {"reactor_pressure_high": 12.0}, 53.0)
     nominal = np.array(y)  # any (n, 41) window: the deviation tier is present
     doc = build(_inputs(t, y, diag, held_projection=held, nominal=nominal), budget_tokens=100_000).document
-    conditional = {"flat_lined_readings", "plan_check"}  # only when a reading has frozen; trajectory mode only
+    # only when a reading has frozen; trajectory mode only; only while the estimator holds a fault
+    conditional = {"flat_lined_readings", "plan_check", "instrument_health"}
     assert set(doc) == set(summary.SummaryDocument.__annotations__) - conditional  # every tier, nothing else
     TypeAdapter(summary.SummaryDocument).validate_python(doc, strict=True)
     frozen = np.array(y, dtype=float)
     frozen[:, tags.XMEAS.index("reactor_level")] = frozen[0, tags.XMEAS.index("reactor_level")]
     doc_f = build(_inputs(t, frozen, diag, held_projection=held, nominal=nominal), budget_tokens=100_000).document
     assert doc_f["flat_lined_readings"] == ["reactor_level"]
-    assert set(doc_f) == set(summary.SummaryDocument.__annotations__) - {"plan_check"}
+    assert set(doc_f) == set(summary.SummaryDocument.__annotations__) - {"plan_check", "instrument_health"}
     TypeAdapter(summary.SummaryDocument).validate_python(doc_f, strict=True)
     renamed = {**doc, "controller": {**doc["controller"], "protections": doc["controller"]["protections_on"]}}
     del renamed["controller"]["protections_on"]
@@ -288,3 +289,61 @@ def test_every_key_the_scripted_rules_read_is_declared():
             read.add(node.args[0].value)
     assert {"active_alarms", "controller", "protections_on", "projection_if_held", "age_h"} <= read
     assert read <= declared, f"keys the rules read but the summary does not declare: {sorted(read - declared)}"
+
+
+def _held(kind, tag, magnitude, offset=None):
+    from estimation.fdi import IsolatedFault
+
+    return IsolatedFault(tag, kind, magnitude, magnitude if offset is None else offset, 2.0, 2.1, 0.97)
+
+
+def test_instrument_health_is_there_only_while_the_estimator_holds_a_fault(s1_window):
+    """Absent without an isolated fault (a summary as it always was); present in the top
+    tier with the estimator's own words, each entry in its tag's unit, and typed."""
+    from pydantic import TypeAdapter
+
+    from tep_casadi.faults import FaultKind
+
+    t, y, diag = s1_window
+    plain = build(_inputs(t, y, diag)).document
+    assert "instrument_health" not in plain
+    held = (_held(FaultKind.SENSOR_BIAS, "reactor_pressure", -320.0),
+            _held(FaultKind.SENSOR_DRIFT, "stripper_level", -5.0, offset=-2.5),
+            _held(FaultKind.SENSOR_FREEZE, "reactor_level", 74.9),
+            _held(FaultKind.VALVE_STUCK, "a_c_feed_flow", 61.3))
+    doc = build(_inputs(t, y, diag, instrument_health=held), budget_tokens=150).document
+    entries = doc["instrument_health"]
+    assert [(e["tag"], e["kind"]) for e in entries] == [("reactor_pressure", "bias"), ("stripper_level", "drift"),
+                                                        ("reactor_level", "frozen"), ("a_c_feed_flow", "stuck")]
+    assert entries[0]["unit"] == "kPa gauge" and entries[1]["unit"] == "%/h" and entries[1]["offset"] == -2.5
+    assert entries[3]["unit"] == "%" and entries[0]["since_h"] == 2.0 and entries[0]["confidence"] == 0.97
+    TypeAdapter(summary.SummaryDocument).validate_python(doc, strict=True)
+    assert "instrument_health" in build(_inputs(t, y, diag, instrument_health=held), budget_tokens=150).text
+
+
+def test_the_instrument_rules_compensate_a_loop_and_shed_when_the_projection_still_trips():
+    """A loop's own transmitter held biased low: the set-point moves down by at most one
+    move toward nominal + offset; a drift is taken half an hour ahead; at the range's end
+    nothing is left to compensate and a projected trip sheds production; no field, no rule."""
+    from asm.interface import MAX_MOVE, Diagnosis
+    from asm.scripted import supervise
+
+    bias = {"tag": "reactor_pressure", "kind": "bias", "magnitude": -320.0, "unit": "kPa gauge",
+            "since_h": 3.0, "confidence": 0.99}
+    doc = {**_doc(), "instrument_health": [bias]}
+    p, rule = supervise(doc)
+    assert rule == "compensate_transmitter" and p.diagnosis is Diagnosis.SENSOR_FAULT
+    assert p.action.setpoint == "reactor_pressure"
+    assert p.action.value == pytest.approx(SP["reactor_pressure"] - MAX_MOVE["reactor_pressure"])
+    drift = {**bias, "kind": "drift", "magnitude": -10.0, "offset": -20.0, "unit": "kPa gauge/h"}
+    p, _ = supervise({**_doc(), "instrument_health": [drift]})
+    assert p.action.value == pytest.approx(SP["reactor_pressure"] - 25.0)  # -20 now, -25 in half an hour
+    floor = {**_doc(), "instrument_health": [bias]}
+    floor["controller"]["setpoints"]["reactor_pressure"] = {"value": tags.SETPOINTS["reactor_pressure"].range_low}
+    floor["projection_if_held"] = {"within_constraints": False, "time_to_trip_h": 4.0}
+    p, rule = supervise(floor)
+    assert rule == "shed_on_projected_trip_with_held_fault" and p.action.procedure.value == "staged_cut_25"
+    stuck = {"tag": "a_c_feed_flow", "kind": "stuck", "magnitude": 61.3, "unit": "%", "since_h": 3.0,
+             "confidence": 0.99}
+    assert supervise({**_doc(), "instrument_health": [stuck]})[0].diagnosis is Diagnosis.VALVE_STICTION_OR_STUCK
+    assert supervise(_doc())[1] == "hold"

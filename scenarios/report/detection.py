@@ -10,7 +10,12 @@ acts) to its horizon or its trip, and two detectors read the measured record onl
   summed over residuals, flagged before the first fault or disturbance onset;
 * the EKF's sensor-bias states (``estimation.ekf.PlantEKF(bias_tags=...)``): the delay is
   the first scan at or after the first onset whose bias estimate exceeds 3 standard
-  deviations on any bias tag; false flags are the scans flagged before it.
+  deviations on any bias tag; false flags are the scans flagged before it;
+* the fault isolation (``estimation.fdi``, every transmitter and valve doubted): the delay
+  to the first fault's tag and kind held, what it held first, the magnitude error when it
+  holds the right one, and the scans it held anything before the first onset;
+* the data-driven comparator on the same record (``estimation.svi``, PCA with the sensor
+  validity index): the variable it isolates and when.
 
 This reads the scenario (its onsets), so it lives in the benchmark's report layer; the
 detectors themselves never see it.
@@ -25,6 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from asm.loop import BIAS_FLAG_SIGMAS, EstimatedStart
+from estimation import svi
+from estimation.fdi import FdiEstimator, FdiSettings
 from estimation.residuals import ResidualMonitor
 from scenarios.configs import BIAS_TAGS, Regulatory
 from scenarios.episode import simulator_for
@@ -51,6 +58,12 @@ class DetectionRow:
     bias_false_flag_scans: int
     bias_scans_before_onset: int
     filter_restarts: int  # the EKF broke down on a measurement it could not explain and was restarted
+    fdi_delay_h: float | None = None  # to the first fault's tag and kind held (None: never)
+    fdi_first: str | None = None  # what it held first ("tag kind"), if anything
+    fdi_magnitude_error: float | None = None  # relative, when it first holds the right fault
+    fdi_scans_before_onset: int = 0  # scans it held anything before the first onset
+    svi_variable: str | None = None
+    svi_delay_h: float | None = None
 
 
 def _first_onset_h(scenario) -> float:
@@ -58,7 +71,19 @@ def _first_onset_h(scenario) -> float:
     return min(times) if times else float("inf")
 
 
-def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = BIAS_TAGS) -> DetectionRow:
+def _true_size(fault, sim) -> float:
+    """The injected fault's size as the estimator reports it: the bias, the drift's rate,
+    or what the fault layer holds (the frozen reading, the stuck valve's position)."""
+    from tep_casadi.faults import FaultKind
+
+    if fault.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT):
+        return fault.magnitude
+    index = sim.faults.faults.index(fault)
+    return float(sim.held_values.get(index, float("nan")))
+
+
+def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = BIAS_TAGS,
+           settings: FdiSettings | None = None) -> DetectionRow:
     sim = simulator_for(scenario, seed, Regulatory.REFERENCE.configuration, horizon_h)
     source = EstimatedStart(sim, bias_tags)  # the operator's filter, restarted as in an episode if it breaks
     rec = sim.run(int(round(horizon_h / SCAN_H)), scenario.setpoints)
@@ -76,12 +101,30 @@ def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = B
     if hits.size:
         first = report.names[int(np.flatnonzero(flagged[hits[0]])[0])]
     ests = []
+    fdi, pca = FdiEstimator(settings), svi.SviMonitor(_comparator())
+    first_fault = min(scenario.faults, key=lambda f: f.onset_h) if scenario.faults else None
+    fdi_delay = fdi_first = fdi_err = svi_found = None
+    fdi_before = 0
     for i in range(rec.scan_steps.size):
         part = rec.scan(i)
         if part.steps.size < STEPS_PER_SCAN:  # the scan the trip cut short
             break
         source.observe(part)
         ests.append(source.estimate)
+        fdi.filter_record(part.steps, part.y, part.xmv, sim.plant.gas_due, sim.plant.product_due, part.diagnostics)
+        pca.step(svi.sample(part.y[-1], part.xmv[0]))
+        now, held = fdi.time_h, fdi.isolated()
+        if held and now < quiet_h - 1e-9:
+            fdi_before += 1
+        if held and fdi_first is None and now >= fault_h - 1e-9:
+            fdi_first = f"{held[0].tag} {held[0].kind.value}"
+        right = [f for f in held if first_fault is not None and f.tag == first_fault.tag and f.kind is first_fault.kind]
+        if right and fdi_delay is None:
+            fdi_delay = now - fault_h
+            truth = _true_size(first_fault, sim)
+            fdi_err = abs(right[0].magnitude - truth) / max(abs(truth), 1e-12)
+        if svi_found is None and pca.finding is not None and now >= fault_h - 1e-9:
+            svi_found = (pca.finding.variable, now - fault_h)
     t_scan = (rec.scan_steps[:len(ests)] + STEPS_PER_SCAN) * STEP_H  # the end of each scan
     flag = np.array([any(abs(e.sensor_bias[t]) > BIAS_FLAG_SIGMAS * e.sensor_bias_std[t] for t in bias_tags)
                      for e in ests])
@@ -94,11 +137,39 @@ def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = B
         residual_raw_flag_rate=None if raw_rate is None else round(raw_rate, 5),
         bias_delay_h=round(float(t_scan[b_hits[0]] - fault_h), 4) if b_hits.size else None,
         bias_false_flag_scans=int((flag & pre).sum()), bias_scans_before_onset=int(pre.sum()),
-        filter_restarts=source.restarts)
+        filter_restarts=source.restarts,
+        fdi_delay_h=None if fdi_delay is None else round(fdi_delay, 4), fdi_first=fdi_first,
+        fdi_magnitude_error=None if fdi_err is None else round(fdi_err, 4), fdi_scans_before_onset=fdi_before,
+        svi_variable=None if svi_found is None else svi_found[0],
+        svi_delay_h=None if svi_found is None else round(svi_found[1], 4))
 
 
-def study(suite: Suite, out: Path) -> list[DetectionRow]:
-    rows = [detect(s, seed, suite.horizon_h) for s in suite.scenarios if s.faults for seed in suite.seeds]
+def _comparator():
+    from scenarios.report.isolation import comparator
+
+    return comparator()
+
+
+def _detect_one(args):
+    from threadpoolctl import threadpool_limits
+
+    scenario_json, seed, horizon_h, settings = args
+    from scenarios.model import Scenario
+
+    with threadpool_limits(1):
+        return detect(Scenario.model_validate_json(scenario_json), seed, horizon_h, settings=settings)
+
+
+def study(suite: Suite, out: Path, settings: FdiSettings | None = None, workers: int = 1) -> list[DetectionRow]:
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = [(s.model_dump_json(by_alias=True), seed, suite.horizon_h, settings)
+            for s in suite.scenarios if s.faults for seed in suite.seeds]
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            rows = list(pool.map(_detect_one, jobs))
+    else:
+        rows = [_detect_one(j) for j in jobs]
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "detection.json", json.dumps({"suite": suite.name, "suite_sha256": suite.sha256(),
                                                     "bias_tags": list(BIAS_TAGS),
@@ -111,12 +182,15 @@ def table(rows: list[DetectionRow]) -> str:
     dash = lambda v, f="{:.2f}": "never" if v is None else f.format(v)  # noqa: E731
     lines = [f"| scenario | seed | first fault (h) | ran to (h) | residual delay (h, flag held {SUSTAINED_H:g} h) | "
              "first residual | sustained false-flag rate before onset | raw 2-sigma rate before onset | "
-             "bias-state delay (h) | bias false flags before onset | filter restarts |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "bias-state delay (h) | bias false flags before onset | filter restarts | "
+             "FDI delay (h) | FDI first | FDI magnitude error | FDI scans held before onset | PCA/SVI | after (h) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         lines.append(f"| {r.scenario} | {r.seed} | {r.first_onset_h:g} | {r.ran_to_h:.2f} | {dash(r.residual_delay_h)} | "
                      f"{r.residual_first or '-'} | {dash(r.residual_false_flag_rate, '{:.4f}')} | "
                      f"{dash(r.residual_raw_flag_rate, '{:.4f}')} | "
                      f"{dash(r.bias_delay_h)} | {r.bias_false_flag_scans}/{r.bias_scans_before_onset} | "
-                     f"{r.filter_restarts} |")
+                     f"{r.filter_restarts} | {dash(r.fdi_delay_h)} | {r.fdi_first or '-'} | "
+                     f"{dash(r.fdi_magnitude_error, '{:.3f}')} | {r.fdi_scans_before_onset} | {r.svi_variable or '-'} | "
+                     f"{dash(r.svi_delay_h)} |")
     return "\n".join(lines) + "\n"

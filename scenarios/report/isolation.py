@@ -132,7 +132,7 @@ class _Readers:
             g = offs[self.sim.plant.gas_due[start + offs]]
             p = offs[self.sim.plant.product_due[start + offs]]
             self.fdi.step(rec.xmv[rows][0], rec.y[rows][-1], int(g[0]) if g.size else None,
-                          int(p[0]) if p.size else None)
+                          int(p[0]) if p.size else None, rec.diagnostics[i])
             self.svi.step(svi.sample(rec.y[rows][-1], rec.xmv[rows][0]))
             each(self)
 
@@ -160,7 +160,7 @@ def _truth(case: Case, sim: ClosedLoopSimulator) -> float:
     return float(sim.held_values[0])
 
 
-def run_case(case: Case, seed: int = 1) -> Row:
+def run_case(case: Case, seed: int = 1, settings: FdiSettings | None = None) -> Row:
     hours = ONSET_H + (AFTER_VALVE_H if case.kind is FaultKind.VALVE_STUCK else AFTER_H)
     sim = ClosedLoopSimulator(_schedule(case.idv), horizon_h=hours + 0.1, configuration=BASELINE,
                               noise_seed=float(seed), faults=FaultSchedule((case.fault,)))
@@ -183,7 +183,7 @@ def run_case(case: Case, seed: int = 1) -> Row:
         if state["svi"] is None and r.svi.finding is not None:
             state["svi"] = r.svi.finding
 
-    readers = _Readers(sim)
+    readers = _Readers(sim, settings)
     readers.run(rec, each)
     if state["right"] is not None and state["mag"] is None:  # isolated after the window: its size at the end
         f = next((g for g in readers.fdi.isolated() if g.tag == case.tag and g.kind is case.kind), None)
@@ -206,17 +206,18 @@ def run_case(case: Case, seed: int = 1) -> Row:
                None if svi_err is None else round(svi_err, 4))
 
 
-def _run_case(case: Case) -> Row:
+def _one_thread(fn, *args):
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(1):
-        return run_case(case)
+        return fn(*args)
 
 
-def matrix(out: Path, workers: int = 2, only: list[Case] | None = None) -> list[Row]:
+def matrix(out: Path, workers: int = 2, only: list[Case] | None = None,
+           settings: FdiSettings | None = None) -> list[Row]:
     todo = only if only is not None else cases()
     with ProcessPoolExecutor(workers) as pool:
-        rows = list(pool.map(_run_case, todo))
+        rows = list(pool.map(_one_thread, [run_case] * len(todo), todo, [1] * len(todo), [settings] * len(todo)))
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "isolation_matrix.json", json.dumps({"rows": [asdict(r) for r in rows]}, indent=0))
     atomic_write(out / "isolation_matrix.md", matrix_table(rows))
@@ -258,7 +259,8 @@ class FaultFreeRow:
     svi_h: float | None
 
 
-def fault_free_run(label: str, sim: ClosedLoopSimulator, rec: ScanRecord) -> FaultFreeRow:
+def fault_free_run(label: str, sim: ClosedLoopSimulator, rec: ScanRecord,
+                   settings: FdiSettings | None = None) -> FaultFreeRow:
     held: dict[tuple[str, str], float] = {}
     spans: list[tuple[str, str, float, float]] = []
 
@@ -270,7 +272,7 @@ def fault_free_run(label: str, sim: ClosedLoopSimulator, rec: ScanRecord) -> Fau
         for key in set(held) - cur:
             spans.append((*key, held.pop(key), now))
 
-    readers = _Readers(sim)
+    readers = _Readers(sim, settings)
     readers.run(rec, each)
     end = readers.fdi.time_h
     spans += [(*key, t0, end) for key, t0 in held.items()]
@@ -280,3 +282,98 @@ def fault_free_run(label: str, sim: ClosedLoopSimulator, rec: ScanRecord) -> Fau
                         round(sum(d - c for _a, _b, c, d in spans), 3),
                         None if found is None else found.variable,
                         None if found is None else round(found.since_scan * SCAN_H, 3))
+
+
+FAULT_FREE_H = 48.0
+
+
+def _idv_run(idv: int, settings: FdiSettings | None) -> FaultFreeRow:
+    sim = ClosedLoopSimulator(_schedule(idv), horizon_h=FAULT_FREE_H + 0.1, configuration=BASELINE, noise_seed=1.0)
+    rec = sim.run(int(round(FAULT_FREE_H / SCAN_H)))
+    return fault_free_run(f"IDV {idv}", sim, rec, settings)
+
+
+def _episode_run(scenario_json: str, seed: int, horizon_h: float, settings: FdiSettings | None) -> FaultFreeRow:
+    from scenarios.episode import simulator_for
+    from scenarios.model import Scenario
+
+    scenario = Scenario.model_validate_json(scenario_json)
+    sim = simulator_for(scenario, seed, BASELINE, horizon_h)
+    rec = sim.run(int(round(horizon_h / SCAN_H)), scenario.setpoints)
+    return fault_free_run(f"{scenario.id} seed {seed}", sim, rec, settings)
+
+
+def fault_free(out: Path, workers: int = 2, settings: FdiSettings | None = None,
+               idvs: tuple[int, ...] = tuple(range(1, len(tags.IDV) + 1)), suite=None) -> list[FaultFreeRow]:
+    """Every IDV from 1 h over 48 h from the base case, and every episode of the first
+    suite (its disturbances and orders), under the baseline, nobody acting."""
+    from scenarios.campaign import BENCHMARK
+    from scenarios.model import load_suite
+
+    suite = suite if suite is not None else load_suite(BENCHMARK)
+    with ProcessPoolExecutor(workers) as pool:
+        jobs = [pool.submit(_one_thread, _idv_run, i, settings) for i in idvs]
+        jobs += [pool.submit(_one_thread, _episode_run, s.model_dump_json(by_alias=True), seed, suite.horizon_h,
+                             settings) for s in suite.scenarios for seed in suite.seeds]
+        rows = [j.result() for j in jobs]
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "fault_free.json", json.dumps({"rows": [asdict(r) for r in rows]}, indent=0))
+    atomic_write(out / "fault_free.md", fault_free_table(rows))
+    return rows
+
+
+def fault_free_table(rows: list[FaultFreeRow]) -> str:
+    hours = sum(r.ran_h for r in rows)
+    sustained = sum(r.fdi_sustained for r in rows)
+    svi = sum(r.svi is not None for r in rows)
+    lines = [f"{len(rows)} fault-free runs, {hours:.0f} h: {sustained} false isolations held {SUSTAINED_H:g} h or "
+             f"longer (model-based), {svi} runs where the PCA validity index isolated a variable.", "",
+             f"| run | ran (h) | false isolations | held >= {SUSTAINED_H:g} h | hours held | first | PCA/SVI | at (h) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        first = "-" if not r.fdi else f"{r.fdi[0][0]} {r.fdi[0][1]} {r.fdi[0][2]:.2f}-{r.fdi[0][3]:.2f} h"
+        lines.append(f"| {r.label} | {r.ran_h:.2f} | {len(r.fdi)} | {r.fdi_sustained} | {r.fdi_held_h:.2f} | {first} | "
+                     f"{r.svi or '-'} | {_d(r.svi_h)} |")
+    return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class DetectabilityRow:
+    """What the model says of one transmitter before any fault is injected: the expected
+    log-likelihood ratio (the GLR's noncentrality, the signature's energy times the size
+    squared) of a criterion-size bias after 0.1 h and 0.5 h, and of a criterion-size drift
+    after 0.5 h and 1 h, against the detection threshold."""
+
+    tag: str
+    bias_01: float
+    bias_05: float
+    drift_05: float
+    drift_1: float
+
+
+def detectability(settings: FdiSettings | None = None, idv: int = 0) -> tuple[float, list[DetectabilityRow]]:
+    """The signatures of the filter at 2 h of a fault-free baseline run (the base case, or
+    under ``idv`` from 1 h): (the detection threshold, a row per continuous XMEAS)."""
+    fdi = FdiEstimator(settings)
+    sim = ClosedLoopSimulator(_schedule(idv), horizon_h=ONSET_H + 0.1, configuration=BASELINE, noise_seed=1.0)
+    rec = sim.run(int(round(ONSET_H / SCAN_H)))
+    fdi.filter_record(rec.steps, rec.y, rec.xmv, sim.plant.gas_due, sim.plant.product_due, rec.diagnostics)
+    energy = fdi.signature_energy()
+    m = len(tags.CONTINUOUS)
+    lag = lambda h: int(round(h / SCAN_H)) - 1  # noqa: E731
+    rows = []
+    for j, t in enumerate(tags.CONTINUOUS):
+        b = (CRITERION_SIGMAS * NOISE[t]) ** 2
+        rows.append(DetectabilityRow(t, b * energy[lag(0.1), j], b * energy[lag(0.5), j],
+                                     b * energy[lag(0.5), m + j], b * energy[lag(1.0), m + j]))
+    return fdi.settings.llr_threshold(), rows
+
+
+def detectability_table(threshold: float, rows: list[DetectabilityRow]) -> str:
+    mark = lambda v: f"{v:.1f}" if v >= threshold else f"**{v:.1f}**"  # noqa: E731
+    lines = [f"Expected log-likelihood ratio of a criterion-size fault (bold: below the detection threshold "
+             f"{threshold:.1f})", "",
+             "| tag | bias, 0.1 h | bias, 0.5 h | drift, 0.5 h | drift, 1 h |", "| --- | --- | --- | --- | --- |"]
+    lines += [f"| {r.tag} | {mark(r.bias_01)} | {mark(r.bias_05)} | {mark(r.drift_05)} | {mark(r.drift_1)} |"
+              for r in rows]
+    return "\n".join(lines) + "\n"
