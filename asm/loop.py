@@ -427,6 +427,7 @@ def _loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], settings:
     monitor = ResidualMonitor()
     residual_steps = int(round((WINDOW_H + GUARD_H + 1.0) / SCAN_H))
     a_state, inv, v_state = alarm_mod.AlarmState(), InvocationState(), ValidatorState()
+    findings: set[tuple[str, FaultKind]] = set()  # the instrument faults the estimate held at the last scan
     pending: tuple[float, Action] | None = None
     taken: list[_Taken] = []
     log: list[InvocationEntry] = []
@@ -475,7 +476,11 @@ def _loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], settings:
             ys.append(y)
             times, ys, snaps = times[-window:], ys[-window:], snaps[-window:]
             a_state, events = alarm_mod.step(a_state, now, y)
-            trigger, inv = decide(policy, inv, now, bool(events.onsets))
+            # a new finding of the estimator's fault isolation is an instrument alarm: it
+            # invokes the layer as an alarm does (none where the estimate isolates nothing)
+            found = {(f.tag, f.kind) for f in source.instrument_health()}
+            new_finding, findings = bool(found - findings), found
+            trigger, inv = decide(policy, inv, now, bool(events.onsets) or new_finding)
             if trigger is not None and pending is None:
                 if i < len(fused.scan_steps) - 1:
                     sim.resume(end)

@@ -259,13 +259,13 @@ def project_exact(s: np.ndarray, Pc: np.ndarray, rows: np.ndarray, lo: np.ndarra
 @lru_cache(maxsize=1)
 def rhs_input_jacobian(nx: int, nu: int) -> np.ndarray:
     """d(rhs)/d(valve commands), (nx, nu): the commands enter the model only through the
-    valves' first-order lags (tep_casadi.equations: dv_i/dt = (vcv_i - v_i) / tau_i), so
-    the right-hand side is linear in them and its Jacobian is one constant matrix, read
-    from the CasADi model at the base point."""
-    f = build()
-    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
-    jac = ca.Function("rhs_du", [x, u], [ca.jacobian(f.rhs(x, u, ca.DM(tags.DISTURBANCE_SIGNALS.base_vector())), u)])
-    return np.array(jac(np.array(k.INITIAL_STATE), np.zeros(nu)))
+    valves' first-order lags (tep_casadi.equations, "Calculation of State Derivative":
+    dv_i/dt = (vcv_i - v_i) / tau_i, the valve states last), so the right-hand side is
+    linear in them and its Jacobian is 1 / tau_i on each valve's own row."""
+    out = np.zeros((nx, nu))
+    first = tags.STATES.index(f"valve_{tags.XMV.names[0]}")
+    out[first + np.arange(nu), np.arange(nu)] = 1.0 / np.array(k.VALVE_TAU_H)
+    return out
 
 
 @lru_cache(maxsize=1)

@@ -1,34 +1,43 @@
 """Fault detection and isolation for every transmitter and valve, and the corrected estimate.
 
 The operator's EKF (``estimation.ekf``) assumes that every transmitter reads the plant and
-every valve follows its command. ``FdiEstimator`` runs that filter and doubts it: at
-each scan it tests, on the filter's own innovations, a bias and a drift on each of the 22
-continuous XMEAS and a stuck position on each of the 12 XMVs (``estimation.glr``, Willsky
-and Jones' GLR with fault signatures from the model's Jacobians), and a frozen reading on
-each continuous XMEAS (a variance test against the model's measurement-noise law: a live
-transmitter carries its noise, a frozen one repeats itself). Every hypothesis keeps its
-evidence (``evidence``): the log-likelihood ratio against no fault at its best onset, the
-onset and the fitted size.
+every valve follows its command. ``FdiEstimator`` runs that filter and doubts it. At each
+scan it tests, on the filter's own innovations (``estimation.glr``: Willsky and Jones'
+GLR, signatures from the model's Jacobians), a bias and a drift on each of the 22
+continuous XMEAS and a stuck position on each of the 12 XMVs, against no fault and
+against a change of the process itself (a step or a ramp of each of the model's
+disturbance signals); and it tests each continuous reading for a freeze (a variance test
+against the model's measurement-noise law: a live transmitter carries its noise, a frozen
+one repeats itself). Every hypothesis keeps its evidence (``evidence``): the
+log-likelihood ratio against no fault at its best onset, the onset and the fitted size.
 
-Isolation: the best hypothesis is isolated when its log-likelihood ratio has crossed the
+Isolation, on ``confirm_scans`` scans in a row: the leading hypothesis crosses the
 detection threshold (a false-alarm probability per scan over every hypothesis and onset,
-Bonferroni) on ``confirm_scans`` scans in a row, and beats the best hypothesis on any
-other tag by the isolation odds. The isolated fault is then taken into the filter, and
-the filter is run again from its onset (the stored scans since then), so the estimate is
-the one a filter aware of the fault from its onset gives:
+Bonferroni), is the isolation odds likelier than every other instrument and every process
+change together (posterior under equal prior odds), explains what it claims (the energy it
+leaves is the noise's), and, for a stuck valve, the valve's loop has failed to hold its
+variable. The isolated fault is taken into the filter, which is run again from the
+fault's onset over the stored scans, so the estimate is the one a filter aware of the
+fault from its onset gives:
 
 * a bias or a drift: a bias state for that transmitter (Friedland's augmented state, as
   ``PlantEKF(bias_tags=...)``), started at the GLR's estimate;
 * a frozen transmitter: its reading no longer updates the filter (de-weighted);
 * a stuck valve: the filter's model moves that valve to its stuck position, not to the
-  command.
+  command;
+* a change of the process (isolated the same way): that disturbance signal estimated from
+  its onset, at its kernel process's pace (``estimation.ekf.disturbance_model``).
 
-Release: a transmitter whose reading stepped back by the offset the filter held (a bias
-of that known size, tested on the corrected filter's innovations), a frozen reading that
-carries noise again, a valve whose innovations show it following its command again (the
-known signature of the command's moves since the valve froze) are released, and the filter goes back to
-trusting that instrument. What the shadow holds is ``held_faults``: the isolated faults
-as they stand, as the benchmark's oracle holds the true ones.
+Each reading's innovation is clipped (Huber) before it updates the filter, so that one
+reading hundreds of deviations off cannot drag the state out of the model's domain before
+the tests isolate it. Release: a transmitter whose reading stepped back by the offset the
+filter held (a bias of that known size, tested on the corrected filter's innovations), a
+frozen reading that carries noise again, a valve whose innovations show it following its
+command again (the known signature of the command's moves since it stuck) are released, and
+the filter trusts that instrument again. What the shadow holds is ``held_faults``: the
+isolated faults as they stand, as the benchmark's oracle holds the true ones.
+Method, figures and what the model says cannot be isolated: docs/estimation.md, "Fault
+detection and isolation".
 """
 
 from __future__ import annotations
@@ -67,8 +76,9 @@ DEWEIGHT = 1e12
 CLIP_SIGMAS = 8.0
 # An isolated fault must leave the noise: the residual energy's z against its chi-square
 # at most the standard normal's 0.1 % upper quantile, or the fit takes up this share of
-# the energy above the noise's (docs/estimation.md, "Fault isolation": the unexplained
-# share separates instrument faults, 0.86-1, from process changes, 0.1-0.6, measured).
+# the energy above the noise's (a large fault's linearized signature leaves more than the
+# noise; measured, the share is 0.86-1 for instrument faults, 0.1-0.6 for process changes
+# that a transmitter's bias would otherwise explain).
 FIT_Z = 3.09
 FIT_SHARE = 0.8
 # A stuck valve is one whose loop cannot hold its variable: while a loop holds its variable,
@@ -107,9 +117,9 @@ class FdiSettings:
       is the chi-square(1) quantile of this over their number, Bonferroni);
     * ``threshold``: the detection threshold itself (a log-likelihood ratio in chi-square
       units), where given instead of the false-alarm probability;
-    * ``isolation_odds``: how many times likelier the isolated hypothesis must be than the
-      best one on any other tag;
-    * ``confirm_scans``: scans in a row the same hypothesis must lead above the threshold;
+    * ``isolation_odds``: how many times likelier the isolated instrument must be than
+      every other instrument, every process change and no fault together;
+    * ``confirm_scans``: scans in a row the same instrument must pass every test;
     * ``window_h``: the oldest onset considered; ``refresh_h``: how often the signatures
       are recomputed at the filter's current linearization;
     * ``freeze_scans``, ``freeze_alpha``: a reading is frozen when the chi-square
@@ -259,25 +269,6 @@ class ProcessChange:
 
 
 @dataclass(frozen=True)
-class _Cand:
-    """One hypothesis at its best onset: an instrument's (``kind`` its fault kind) or a
-    disturbance channel's (``kind`` None, ``shape`` step or ramp)."""
-
-    llr: float
-    tag: str  # an XMEAS, an XMV, or a disturbance signal
-    kind: FaultKind | None
-    onset: int
-    size: float
-    shape: str = ""
-    isolable: bool = True  # a competitor always; isolated only where its own evidence allows
-
-    @property
-    def who(self) -> tuple[str, str]:
-        """What is faulty: a transmitter, a valve, or the process in one channel."""
-        return (self.tag, "process" if self.kind is None else "valve" if self.kind.on_valve else "transmitter")
-
-
-@dataclass(frozen=True)
 class _Config:
     """What the filter assumes of the instruments and the process at one scan."""
 
@@ -336,7 +327,7 @@ class _FaultAwareEKF(E.PlantEKF):
             r[self._deweight] *= DEWEIGHT
         P = self.filter.P
         nxd = E.NX + self._nd
-        spread = np.einsum("ij,jk,ik->i", hc, P[:nxd, :nxd], hc) + r[:NC]
+        spread = np.sum((hc @ P[:nxd, :nxd]) * hc, axis=1) + r[:NC]
         if self._bias_cols.size:
             spread[self._bias_rows] += P[self._bias_cols, self._bias_cols]
         self.innovation = resid[:NC].copy()  # raw, for the tests
@@ -453,6 +444,7 @@ class FdiEstimator:
         self._valve_idx = np.array([tags.XMV.index(t) for t in s.valve_tags], dtype=int)
         self._faults: tuple[_Fault, ...] = ()
         self._changes: tuple[ProcessChange, ...] = ()
+        self._hypothesis_tables()
         self._loops = VALVE_LOOPS
         self._loop_errors: deque[np.ndarray] = deque(maxlen=max(n for _c, n in VALVE_LOOPS.values()))
         self._released: list[tuple[_Fault, int]] = []
@@ -474,6 +466,31 @@ class FdiEstimator:
         self._last = None  # the last scan's best onsets and freeze flags (for ``evidence``)
         self._flat_bound = float(chi2.ppf(s.freeze_alpha, 1))
         self._est = self._ekf.estimate()
+
+    def _hypothesis_tables(self) -> None:
+        """Every hypothesis in the bank's order - a bias and a drift on each continuous
+        XMEAS, each XMV stuck, a step and a ramp of each disturbance signal - with what is
+        faulty in each (``_who``: a transmitter, a valve, a channel; a transmitter's two
+        kinds are one, as are a channel's two shapes) and whether it is doubted at all."""
+        kinds, names, shapes, who, allowed = [], [], [], [], []
+        for kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT):
+            for j, t in enumerate(tags.CONTINUOUS):
+                kinds.append(kind), names.append(t), shapes.append(""), who.append(j)
+                allowed.append(j in self._sensor_idx)
+        for j, t in enumerate(tags.XMV.names):
+            kinds.append(FaultKind.VALVE_STUCK), names.append(t), shapes.append(""), who.append(NC + j)
+            allowed.append(j in self._valve_idx)
+        for shape in ("step", "ramp"):
+            for j, t in enumerate(tags.DISTURBANCE_SIGNALS.names):
+                kinds.append(None), names.append(t), shapes.append(shape), who.append(NC + NU + j)
+                allowed.append(True)
+        self._kind, self._tag, self._shape = tuple(kinds), tuple(names), tuple(shapes)
+        self._kind_code = np.array([3 if k is None else 2 if k.on_valve else 1 for k in kinds])
+        self._who = np.array(who)
+        self._n_who = NC + NU + NW
+        self._allowed = np.array(allowed)
+        self._who_of = {**{(t, False): j for j, t in enumerate(tags.CONTINUOUS)},
+                        **{(t, True): NC + j for j, t in enumerate(tags.XMV.names)}}
 
     # -- public ---------------------------------------------------------------------------
     @property
@@ -787,56 +804,87 @@ class FdiEstimator:
         if changed:
             self._after_change()
             return
-        # candidates: the transmitters and valves not held, and a step and a ramp of every
-        # disturbance channel (a change of the process itself)
-        cands: list[_Cand] = []
-        for j in self._sensor_idx:
-            t = tags.CONTINUOUS[j]
-            if (t, False) in held_tags:
-                continue
-            for kind, best in ((FaultKind.SENSOR_BIAS, bias), (FaultKind.SENSOR_DRIFT, drift)):
-                cands.append(_Cand(float(best.llr[j]), t, kind, now - int(best.lag[j]), float(best.size[j])))
-        for j in self._valve_idx:
-            t = tags.XMV.names[j]
-            if (t, True) not in held_tags:
-                lag = int(valve.lag[j])
-                cands.append(_Cand(float(valve.llr[j]), t, FaultKind.VALVE_STUCK, now - lag,
-                                   float(self._bank.onset_command(lag)[j] + valve.size[j]),
-                                   isolable=self._lost_authority(int(j))))
-        for shape, best in (("step", w_step), ("ramp", w_ramp)):
-            for j, name in enumerate(tags.DISTURBANCE_SIGNALS.names):
-                cands.append(_Cand(float(best.llr[j]), name, None, now - int(best.lag[j]), float(best.size[j]), shape))
-        cands.sort(key=lambda c: -c.llr)
-        lead = cands[0]
-        conf = self._leads(cands, now)
-        count = self._streak[1] + 1 if conf is not None and self._streak[0] == lead.who else int(conf is not None)
-        self._streak = (lead.who if conf is not None else None, count)
+        # every hypothesis at once, in the bank's order (bias, drift, stuck valve, process
+        # step, process ramp), masked to the instruments doubted and not held
+        llr = np.concatenate([b.llr for b in bests])
+        lag = np.concatenate([b.lag for b in bests])
+        size = np.concatenate([b.size for b in bests])
+        allowed = self._allowed.copy()
+        for f in self._faults:
+            allowed[self._who == self._who_of[(f.tag, f.kind.on_valve)]] = False
+        score = np.where(allowed, llr, -np.inf)
+        i = int(np.argmax(score))
+        conf = self._leads(score, lag, i, now)
+        who = int(self._who[i])
+        count = self._streak[1] + 1 if conf is not None and self._streak[0] == who else int(conf is not None)
+        self._streak = (who if conf is not None else None, count)
         if count < self.settings.confirm_scans:
             return
-        if lead.kind is None:
+        kind, tag = self._kind[i], self._tag[i]
+        onset = now - int(lag[i])
+        if kind is None:
             # a change of the process: the filter takes it in, on every channel the tests
             # cannot tell from the leading one (within the isolation margin of it): taking
             # in one more nuisance is harmless, leaving out the true channel is not
-            group = [c for c in cands if c.kind is None and lead.llr - c.llr < self._margin]
-            for c in group:
-                if c.tag not in {x.signal for x in self._changes} or c is lead:
-                    self._changes += (ProcessChange(c.tag, c.shape, c.size, c.onset, now),)
+            known = {x.signal for x in self._changes}
+            for j in np.flatnonzero((self._kind_code == 3) & (llr[i] - score < self._margin)):
+                if self._tag[j] not in known or j == i:
+                    self._changes += (ProcessChange(self._tag[j], self._shape[j], float(size[j]), now - int(lag[j]),
+                                                    now),)
             self._after_change()
             return
-        t, kind, onset, size = lead.tag, lead.kind, lead.onset, lead.size
+        value = float(size[i])
+        if kind is FaultKind.VALVE_STUCK:
+            value = float(self._bank.onset_command(int(lag[i]))[tags.XMV.index(tag)] + size[i])
         step_onset = onset if kind is FaultKind.SENSOR_BIAS else None
         ramp_onset = onset if kind is FaultKind.SENSOR_DRIFT else None
         if kind is not FaultKind.VALVE_STUCK:
             # a bias and a drift on one transmitter take one bias state and are told apart
             # by its path (``_revise_kinds``): each kind's own onset, where both are detected
-            twin = next((c for c in cands if c.who == lead.who and c.kind is not kind), None)
-            if twin is not None and twin.llr >= self._lambda:
-                if twin.kind is FaultKind.SENSOR_BIAS:
-                    step_onset = twin.onset
+            twin = int(np.flatnonzero((self._who == who) & (np.arange(llr.size) != i))[0])
+            if score[twin] >= self._lambda:
+                if self._kind[twin] is FaultKind.SENSOR_BIAS:
+                    step_onset = now - int(lag[twin])
                 else:
-                    ramp_onset = twin.onset
-        self._faults += (_Fault(t, kind, onset, size, now, conf, step_onset, ramp_onset),)
+                    ramp_onset = now - int(lag[twin])
+        self._faults += (_Fault(tag, kind, onset, value, now, conf, step_onset, ramp_onset),)
         self._after_change()
+
+    def _leads(self, score: np.ndarray, lag: np.ndarray, i: int, now: int) -> float | None:
+        """Whether hypothesis ``i`` (the leader of ``score``, the masked log-likelihood
+        ratios) is isolable at this scan, and its posterior probability if so (None: not
+        this scan). Three tests, all of which must hold on ``confirm_scans`` scans in a row:
+
+        * detection: its log-likelihood ratio reaches the threshold;
+        * isolation: the competitors are every hypothesis on another instrument and a
+          step or a ramp of each of the model's disturbance channels (a change of the
+          process itself); under equal prior odds and the GLR's maximized likelihoods,
+          this instrument or channel (its kinds together) must be the isolation odds
+          times likelier than all of them together and no fault;
+        * fit: it explains what it claims; the innovations' energy left after fitting it
+          is the noise's (a chi-square of m (L + 1) degrees of freedom, within the normal
+          z of FIT_Z), or, where a large fault's linearized signature leaves more, the fit
+          takes up at least FIT_SHARE of the energy above the noise's;
+
+        and, for a stuck valve, its loop has lost its variable (``_lost_authority``).
+        """
+        lead = float(score[i])
+        if lead < self._lambda:
+            return None
+        half = score / 2.0
+        top = float(half[i])
+        mass = np.bincount(self._who, weights=np.exp(half - top), minlength=self._n_who)  # each instrument's
+        who = int(self._who[i])
+        log_mine = top + float(np.log(mass[who]))
+        log_rest = top + float(np.log(max(np.exp(-top) + mass.sum() - mass[who], 1e-300)))
+        if log_mine - log_rest < self._margin / 2.0:
+            return None
+        e2, dof = self._bank.energy_since(int(lag[i])), NC * (int(lag[i]) + 1)
+        if (e2 - lead - dof) / np.sqrt(2.0 * dof) > FIT_Z and lead < FIT_SHARE * (e2 - dof):
+            return None
+        if self._kind[i] is FaultKind.VALVE_STUCK and not self._lost_authority(tags.XMV.index(self._tag[i])):
+            return None
+        return float(np.exp(log_mine - np.logaddexp(log_mine, log_rest)))
 
     def _lost_authority(self, valve: int) -> bool:
         """Whether the loop moving ``valve`` has failed to hold its variable over its
@@ -851,35 +899,6 @@ class FdiEstimator:
         e = np.array([row[col] for row in list(self._loop_errors)[-n:]])
         sd = float(e.std(ddof=1))
         return sd == 0.0 or abs(float(e.mean())) / (sd / np.sqrt(n)) >= AUTHORITY_T
-
-    def _leads(self, cands: list["_Cand"], now: int) -> float | None:
-        """Whether the leading candidate (``cands[0]``) is isolable at this scan, and its
-        posterior probability if so (None: not this scan). Three tests, all of which must
-        hold on ``confirm_scans`` scans in a row:
-
-        * detection: its log-likelihood ratio reaches the threshold;
-        * isolation: the competitors are every hypothesis on another instrument and a
-          step or a ramp of each of the model's disturbance channels (a change of the
-          process itself); under equal prior odds and the GLR's maximized likelihoods,
-          this instrument or channel (its kinds together) must be the isolation odds
-          times likelier than all of them together and no fault;
-        * fit: it explains what it claims; the innovations' energy left after fitting it
-          is the noise's (a chi-square of m (L + 1) degrees of freedom, within the normal
-          z of FIT_Z), or, where a large fault's linearized signature leaves more, the fit
-          takes up at least FIT_SHARE of the energy above the noise's.
-        """
-        lead = cands[0]
-        if lead.llr < self._lambda or not lead.isolable:
-            return None
-        log_mine = float(np.logaddexp.reduce([c.llr / 2.0 for c in cands if c.who == lead.who]))
-        log_rest = float(np.logaddexp.reduce([0.0] + [c.llr / 2.0 for c in cands if c.who != lead.who]))
-        if log_mine - log_rest < self._margin / 2.0:
-            return None
-        lag = now - lead.onset
-        e2, dof = self._bank.energy_since(lag), NC * (lag + 1)
-        if (e2 - lead.llr - dof) / np.sqrt(2.0 * dof) > FIT_Z and lead.llr < FIT_SHARE * (e2 - dof):
-            return None
-        return float(np.exp(log_mine - np.logaddexp(log_mine, log_rest)))
 
     def _releases(self, xmv: np.ndarray, y: np.ndarray, frozen: np.ndarray) -> bool:
         """Release every isolated fault whose instrument looks sound again."""

@@ -341,7 +341,7 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
         raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
     settings = Settings(tuple(horizons), tuple(floors), *(() if args.temperature_floor is None
                                                           else (args.temperature_floor,)),
-                        **({"bias_tags": BIAS_TAGS} if args.bias_start else {}))
+                        **({"bias_tags": BIAS_TAGS} if args.bias_start else {}), fdi=args.fdi_start)
     if args.campaign is not None:
         if not (Path(args.campaign) / "manifest.json").is_file():
             raise plant_cli.BadInput(f"argument --campaign: {args.campaign} is not a campaign directory "
@@ -558,6 +558,9 @@ def build_parser() -> argparse.ArgumentParser:
     snd.add_argument("--temperature-floor", type=float, default=None, help="temperature margin floor, degC")
     snd.add_argument("--bias-start", action="store_true",
                      help="also judge from an EKF with the -bias configurations' bias states (start ekf-bias)")
+    snd.add_argument("--fdi-start", action="store_true",
+                     help="also judge every proposal from the fault-isolating estimate (start ekf-fdi, the -fdi "
+                          "configurations' shadow)")
     snd.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
     snd.add_argument("--out", default=None, help="output directory (default: CAMPAIGN/soundness)")
     snd.set_defaults(func=_cmd_soundness)

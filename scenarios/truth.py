@@ -26,7 +26,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from asm.invocation import InvocationPolicy
-from asm.loop import EstimatedStart, LoopRun, ShadowSource
+from asm.loop import EstimatedStart, IsolatingStart, LoopRun, ShadowSource
 from asm.protocol import ShadowContext
 from asm.validator import ValidatorSettings
 from estimation.whatif import Outcome, ShadowPath, batched_paths, path_outcomes
@@ -69,13 +69,20 @@ class TrueInstant:
     bias_start: PlantState | None = None
     bias_w: np.ndarray | None = None
     bias_faults: HeldFaults | None = None
+    # the estimate with fault isolation (``Watch(fdi=True)``; None without it): its start,
+    # its inferred disturbances and the faults it isolated, as the -fdi configurations'
+    # shadow would hold them
+    fdi_start: PlantState | None = None
+    fdi_w: np.ndarray | None = None
+    fdi_faults: HeldFaults | None = None
 
 
 class Watch:
     """A shadow source that passes everything through and reads the true plant at each
     invocation (the one call of ``held_disturbances`` an invocation makes)."""
 
-    def __init__(self, inner: ShadowSource, sim: ClosedLoopSimulator, bias_tags: tuple[str, ...] = ()) -> None:
+    def __init__(self, inner: ShadowSource, sim: ClosedLoopSimulator, bias_tags: tuple[str, ...] = (),
+                 fdi: bool = False) -> None:
         self.inner, self._sim = inner, sim
         self._ekf = inner if isinstance(inner, EstimatedStart) else EstimatedStart(sim)
         # an EKF with bias states alongside, only when asked (it filters every scan again)
@@ -83,6 +90,10 @@ class Watch:
         if bias_tags:
             same = isinstance(inner, EstimatedStart) and inner.bias_tags == tuple(bias_tags)
             self._bias = inner if same else EstimatedStart(sim, tuple(bias_tags))
+        # the fault-isolating estimate alongside, only when asked
+        self._fdi = None
+        if fdi:
+            self._fdi = inner if isinstance(inner, IsolatingStart) else IsolatingStart(sim)
         self._pressure: deque[tuple[float, float]] = deque(maxlen=SLOPE_WINDOW_SCANS + 1)
         self.instants: list[TrueInstant] = []
 
@@ -92,6 +103,8 @@ class Watch:
             self._ekf.observe(rec)
         if self._bias is not None and self._bias is not self.inner:
             self._bias.observe(rec)
+        if self._fdi is not None and self._fdi is not self.inner:
+            self._fdi.observe(rec)
         self._pressure.append((float(rec.steps[-1] * STEP_H),
                                float(rec.y[-1, tags.XMEAS.index("reactor_pressure")])))
 
@@ -112,20 +125,22 @@ class Watch:
             truth.held_disturbances(), truth.held_faults(), self._ekf.snapshot()(), self._ekf.held_disturbances(),
             self._ekf.held_faults(), (p1 - p0) / (t1 - t0) if t1 > t0 else 0.0,
             *((None, None, None) if self._bias is None else
-              (self._bias.snapshot()(), self._bias.held_disturbances(), self._bias.held_faults()))))
+              (self._bias.snapshot()(), self._bias.held_disturbances(), self._bias.held_faults())),
+            *((None, None, None) if self._fdi is None else
+              (self._fdi.snapshot()(), self._fdi.held_disturbances(), self._fdi.held_faults()))))
         return self.inner.held_disturbances()
 
 
 def watched_run(scenario: Scenario, seed: int, cfg: Config, horizon_h: float,
-                settings: ValidatorSettings | None = None,
-                bias_tags: tuple[str, ...] = ()) -> tuple[EpisodeResult, LoopRun, list[TrueInstant]]:
+                settings: ValidatorSettings | None = None, bias_tags: tuple[str, ...] = (),
+                fdi: bool = False) -> tuple[EpisodeResult, LoopRun, list[TrueInstant]]:
     """One supervised episode (``settings``: the validator's, the configuration's own by
     default) with the true plant read at each invocation: one instant per log entry
     (``bias_tags``: also an EKF with those bias states, its estimate in each instant)."""
     watches: list[Watch] = []
 
     def watch(src: ShadowSource, sim: ClosedLoopSimulator) -> Watch:
-        watches.append(Watch(src, sim, bias_tags))
+        watches.append(Watch(src, sim, bias_tags, fdi))
         return watches[-1]
 
     result, run = supervised_run(scenario, seed, cfg, horizon_h, settings=settings, watch=watch)
@@ -241,12 +256,15 @@ def contexts(ctx: ShadowContext, inst: TrueInstant) -> dict[str, ShadowContext]:
     (``ekf``: its state and inferred disturbances and biases), the nominal model from that
     estimate (``nominal``: no disturbance inferred, sound instruments, as the paper's
     shadow) and the true state (``oracle``: its current disturbance signals and faults);
-    with an instant watched by an EKF with bias states also its estimate (``ekf-bias``)."""
+    with an instant watched by an EKF with bias states also its estimate (``ekf-bias``), and
+    with one watched by the fault-isolating estimate also that one's (``ekf-fdi``)."""
     ekf = replace(ctx, start=inst.ekf_start, w_held=inst.ekf_w, faults=inst.ekf_faults)
     out = {"ekf": ekf, "nominal": replace(ekf, w_held=None, faults=HeldFaults()),
            "oracle": replace(ctx, start=inst.end.plant, w_held=inst.w_now, faults=inst.faults_now)}
     if inst.bias_start is not None:
         out["ekf-bias"] = replace(ctx, start=inst.bias_start, w_held=inst.bias_w, faults=inst.bias_faults)
+    if inst.fdi_start is not None:
+        out["ekf-fdi"] = replace(ctx, start=inst.fdi_start, w_held=inst.fdi_w, faults=inst.fdi_faults)
     return out
 
 

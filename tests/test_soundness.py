@@ -142,3 +142,23 @@ def test_the_bias_start_is_judged_beside_the_others_and_changes_none_of_theirs(t
     assert {k[1] for k in jb[0].verdict} == set(STARTS) | {BIAS_START}
     # the bias EKF's estimate is its own: not the plain EKF's start
     assert not (ib.truth.bias_start.x[: ib.truth.ekf_start.x.size] == ib.truth.ekf_start.x).all()
+
+
+def test_the_fdi_start_is_judged_beside_the_others_and_changes_none_of_theirs(tiny, instants):
+    """``--fdi-start``: the fault-isolating estimate filters the same episodes alongside;
+    its start is judged as one more, and the other starts' verdicts, labels and the stress
+    set are what they are without it."""
+    from scenarios.report.soundness import FDI_START, judge
+
+    with_fdi = _capture(tiny[1], "scripted", SERIAL, fdi=True)
+    assert all(i.truth.fdi_start is not None for i in with_fdi) and all(i.truth.fdi_start is None for i in instants)
+    a, b = stress_draws(instants, 8, 5, 6.0), stress_draws(with_fdi, 8, 5, 6.0)
+    assert _key(a) == _key(b)
+    plain, isolating = Settings((6.0,), (50.0,)), Settings((6.0,), (50.0,), fdi=True)
+    assert isolating.starts == STARTS + (FDI_START,)
+    (ia, da), (ib, db) = a[-1], b[-1]
+    ja, _ = judge(ia, [da], plain)
+    jb, _ = judge(ib, [db], isolating)
+    assert ja[0].truth == jb[0].truth
+    assert {k: v for k, v in jb[0].verdict.items() if k[1] != FDI_START} == ja[0].verdict
+    assert {k[1] for k in jb[0].verdict} == set(STARTS) | {FDI_START}

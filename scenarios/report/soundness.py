@@ -60,6 +60,7 @@ from scenarios.truth import TruePlant, TrueInstant, contexts, label, watched_run
 
 STARTS = ("ekf", "nominal", "oracle")
 BIAS_START = "ekf-bias"  # the EKF with the -bias configurations' bias states (Settings.bias_tags)
+FDI_START = "ekf-fdi"  # the estimate with fault isolation, the -fdi configurations' (Settings.fdi)
 MODES = (ValidatorMode.FULL,) + tuple(m for m in ValidatorMode if m.value == "trajectory")
 DEFAULT = ValidatorSettings()
 ERROR_AT_H = (1.0, 3.0, 6.0)  # the shadow's prediction error is read at these lead times
@@ -154,10 +155,11 @@ class Settings:
     floors_kpa: tuple[float, ...]
     temperature_floor_c: float = DEFAULT.temperature_margin_floor_c
     bias_tags: tuple[str, ...] = ()  # also judge from an EKF with these bias states (start "ekf-bias")
+    fdi: bool = False  # also judge from the fault-isolating estimate (start "ekf-fdi")
 
     @property
     def starts(self) -> tuple[str, ...]:
-        return STARTS + ((BIAS_START,) if self.bias_tags else ())
+        return STARTS + ((BIAS_START,) if self.bias_tags else ()) + ((FDI_START,) if self.fdi else ())
 
 
 # -- phase 1: the episodes and their instants ----------------------------------------------
@@ -168,7 +170,7 @@ def _capture_job(payload: str) -> list[Instant]:
     sc = Scenario.model_validate_json(d["scenario"])
     with threadpool_limits(limits=1):
         result, run, instants = watched_run(sc, d["seed"], config(d["config"]), d["horizon_h"],
-                                            bias_tags=tuple(d.get("bias_tags", ())))
+                                            bias_tags=tuple(d.get("bias_tags", ())), fdi=bool(d.get("fdi")))
     if d.get("expect") is not None and json.loads(result.to_json()) != d["expect"]:
         raise CampaignError(f"{episode_key(sc.id, d['seed'])}: the re-run differs from the recorded episode "
                             "(a campaign from another version of the code?)")
@@ -181,9 +183,10 @@ def _capture_job(payload: str) -> list[Instant]:
 
 
 def _capture(suite: Suite, config_name: str, pool, expect: dict[str, dict] | None = None,
-             bias_tags: tuple[str, ...] = ()) -> list[Instant]:
+             bias_tags: tuple[str, ...] = (), fdi: bool = False) -> list[Instant]:
     payloads = [json.dumps({"suite": suite.name, "scenario": sc.model_dump_json(by_alias=True), "seed": seed,
                             "config": config_name, "horizon_h": suite.horizon_h, "bias_tags": list(bias_tags),
+                            **({"fdi": True} if fdi else {}),
                             "expect": None if expect is None else expect.get(episode_key(sc.id, seed))})
                 for sc in suite.scenarios for seed in suite.seeds
                 if expect is None or episode_key(sc.id, seed) in expect]
@@ -558,7 +561,7 @@ def stress_study(n: int, seed: int, settings: Settings, workers: int = WORKERS,
     t0 = time.perf_counter()
     with worker_pool(workers) as pool:
         instants = [i for p in suites for i in _capture(load_suite(p), STRESS_CONFIG, pool,
-                                                         bias_tags=settings.bias_tags)]
+                                                         bias_tags=settings.bias_tags, fdi=settings.fdi)]
         draws = stress_draws(instants, n, seed, max(settings.horizons_h + (DEFAULT.horizon_h,)))
         groups: dict[int, tuple[Instant, list[Draw]]] = {}
         for inst, d in draws:
@@ -588,7 +591,7 @@ def campaign_study(campaign_dir: Path, settings: Settings, workers: int = WORKER
                             "the soundness study re-runs the built-in supervisors only")
     expect = {e.key: json.loads(e.result.to_json()) for e in camp.episodes}
     with worker_pool(workers) as pool:
-        instants = _capture(camp.suite, camp.config, pool, expect, settings.bias_tags)
+        instants = _capture(camp.suite, camp.config, pool, expect, settings.bias_tags, settings.fdi)
         groups = []
         for inst in instants:
             draws = [Draw(p.action, "recorded", accepted) for text, accepted in inst.recorded
