@@ -133,7 +133,7 @@ class FdiSettings:
     isolation_odds: float = 100.0
     confirm_scans: int = 3
     window_h: float = 1.0
-    refresh_h: float = 0.5
+    refresh_h: float = 1.0
     freeze_scans: int = 5
     freeze_alpha: float = 1e-9
     tags: tuple[str, ...] | None = None
@@ -465,7 +465,7 @@ class FdiEstimator:
         self._bias_hist: dict[str, deque[tuple[int, float]]] = {}
         self._last = None  # the last scan's best onsets and freeze flags (for ``evidence``)
         self._flat_bound = float(chi2.ppf(s.freeze_alpha, 1))
-        self._est = self._ekf.estimate()
+        self._est_cache = None
 
     def _hypothesis_tables(self) -> None:
         """Every hypothesis in the bank's order - a bias and a drift on each continuous
@@ -491,6 +491,12 @@ class FdiEstimator:
         self._allowed = np.array(allowed)
         self._who_of = {**{(t, False): j for j, t in enumerate(tags.CONTINUOUS)},
                         **{(t, True): NC + j for j, t in enumerate(tags.XMV.names)}}
+
+    @property
+    def _est(self) -> E.Estimate:
+        if self._est_cache is None:
+            self._est_cache = self._ekf.estimate()
+        return self._est_cache
 
     # -- public ---------------------------------------------------------------------------
     @property
@@ -579,9 +585,10 @@ class FdiEstimator:
         if diagnostics is not None:
             self._loop_errors.append(np.array([diagnostics[c] for c, _n in self._loops.values()]))
         self._history.append(_Scan(np.array(xmv, float), np.array(y, float), gas, product))
-        ok = self._filter_one(self._ekf, self._history[-1])
-        if not ok:
-            self._restart()
+        # the filter replaces, never mutates, its state: this stays the last good one
+        good, good_step = self._ekf.filter.x, self._ekf.step
+        if not self._filter_one(self._ekf, self._history[-1]):
+            self._restart(good, good_step + E.STEPS_PER_SCAN)
             return
         plain = gas is None and product is None
         if self._sig is None or (self._since_refresh >= self.settings.refresh_scans and plain):
@@ -592,8 +599,9 @@ class FdiEstimator:
         self._freeze_test(np.asarray(y, float))
         self._decide(np.asarray(xmv, float), np.asarray(y, float))
         self._checkpoint()
-        self._est = self._ekf.estimate()
-        self._record_bias(self.scan, self._est)
+        self._est_cache = None  # the estimate is built when asked (most scans never are)
+        if self._bias_hist or any(f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT) for f in self._faults):
+            self._record_bias(self.scan, self._est)
         self._revise_kinds()
 
     def _record_bias(self, scan: int, est: E.Estimate) -> None:
@@ -632,23 +640,24 @@ class FdiEstimator:
             return False
         return bool(np.all(np.isfinite(ekf.filter.x)))
 
-    def _restart(self) -> None:
-        """The filter broke down: start again at the last good estimate, as an operator
-        restarts an estimator; the isolated faults stay."""
+    def _restart(self, good: np.ndarray, step: int) -> None:
+        """The filter broke down: start again at the last good state ``good`` (the broken
+        filter's layout) with its clock at ``step``, as an operator restarts an estimator;
+        the isolated faults stay."""
         self.restarts += 1
-        est = self._est
+        old = _labels(self._ekf.config)
+        value = {lab: float(v) for lab, v in zip(old, good)}
         config = _config(self._faults, self.scan, self._changes)
-        bias0 = np.array([est.sensor_bias.get(t, 0.0) for t in config.bias_tags]) if config.bias_tags else None
-        ekf = _FaultAwareEKF(config, x0=est.x, bias0=bias0)
-        nd = len(config.channels)
-        ekf.filter.x[E.NX:E.NX + nd] = [est.disturbances.get(c, ekf.filter.x[E.NX + i])
-                                        for i, c in enumerate(config.channels)]
-        ekf.step = self._ekf.step
+        bias0 = np.array([value.get(("b", t), 0.0) for t in config.bias_tags]) if config.bias_tags else None
+        ekf = _FaultAwareEKF(config, x0=np.asarray(good[:E.NX], float), bias0=bias0)
+        for i, c in enumerate(config.channels):
+            ekf.filter.x[E.NX + i] = value.get(("d", c), ekf.filter.x[E.NX + i])
+        ekf.step = step
         self._ekf = ekf
         self._sig = None
         self._bank.reset()
         self._checkpoints.clear()
-        self._est = self._ekf.estimate()
+        self._est_cache = None
 
     def _refresh(self) -> None:
         """The signatures at the filter's current linearization."""
@@ -659,7 +668,7 @@ class FdiEstimator:
         stages = ekf._stages(x, d, ekf.xmv_used)[0]
         j1 = C.step_jacobian(stages, E.NX)
         b1 = C.step_input_matrix(stages, _valve_rhs_jacobian(), E.NX)
-        w_now = self._est.disturbance_vector() if self._est is not None else np.array(tags.DISTURBANCE_SIGNALS.base_vector())
+        w_now = self._est.disturbance_vector()
         fw = C.rhs_disturbance_jacobian(E.NX, NU)(x, ekf.xmv_used, w_now)[0].T
         bw = C.step_input_matrix(stages, fw, E.NX)
         nxd = E.NX + nd
@@ -725,10 +734,12 @@ class FdiEstimator:
                 if c.onset_scan == scan_no and c.shape == "step" and c.signal in _ESTIMATED_W:
                     i = E.NX + config.channels.index(c.signal)
                     ekf.filter.P[i, i] += c.size * c.size
+            good, good_step = ekf.filter.x, ekf.step
             if not self._filter_one(ekf, self._history[scan_no - first_scan]):
                 self._ekf = ekf
-                self._restart()
-                return
+                self._restart(good, good_step + E.STEPS_PER_SCAN)  # and the replay goes on from there
+                ekf, config = self._ekf, self._ekf.config
+                continue
             self._record_bias(scan_no, ekf.estimate())
             if scan_no % every == 0:
                 self._checkpoints.append(_Checkpoint(scan_no, ekf.step, ekf.filter.x.copy(), ekf.filter.P.copy(),

@@ -40,6 +40,7 @@ costs a few small contractions, independent of the filter's size.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import solve_triangular
@@ -59,8 +60,9 @@ class Signatures:
     stuck-valve test needs of a command that moved after onset: ``valve_gram_lower`` its
     strictly lower triangle (nu, M, M), ``valve_gram_diag`` its diagonal (M, nu)."""
 
-    chol: np.ndarray  # lower Cholesky factor L of the innovation covariance
+    whitener: np.ndarray  # L^-1, L the lower Cholesky factor of the innovation covariance
     linear: np.ndarray
+    linear_flat: np.ndarray  # the same, (m, M * (2m + nu + 2nw)): one product per scan
     energy: np.ndarray
     valve_gram_lower: np.ndarray
     valve_gram_diag: np.ndarray
@@ -70,7 +72,7 @@ class Signatures:
         return self.linear.shape[0]
 
     def whiten(self, gamma: np.ndarray) -> np.ndarray:
-        return solve_triangular(self.chol, gamma, lower=True, check_finite=False)
+        return self.whitener @ gamma
 
 
 def _ramp(step: np.ndarray) -> np.ndarray:
@@ -96,35 +98,45 @@ def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gam
     a set of sensor offsets as well as through the plant; unused for the estimated ones,
     whose effect on the readings is in H)."""
     m, nu, nw = H.shape[0], gamma_u.shape[1], process.shape[1]
-    L = np.linalg.cholesky(S)
+    # L^-1 once, by a triangular solve; then every whitening is one small product (the
+    # factor of a 22 x 22 covariance is well conditioned)
+    Li = solve_triangular(np.linalg.cholesky(S), np.eye(S.shape[0]), lower=True, check_finite=False)
     phik = phi @ K
     A = phi - phik @ H
     inputs = np.hstack([gamma_u, process])
-    impulse = np.empty((window, m, m + nu + nw))  # sensor offsets, valve inputs, disturbances
-    impulse[0, :, :m] = np.eye(m)
-    impulse[0, :, m:] = H @ inputs
-    e = np.hstack([-phik, A @ inputs])
+    # whitened from the left: lag l >= 1 sees L^-1 H A^(l-1) e_1, so the row block
+    # R = L^-1 H A^(l-1) (m, n) is carried instead of the n columns of every hypothesis
+    R = Li @ H
+    w = np.empty((window, m, m + nu + nw))  # sensor offsets, valve inputs, disturbances
+    w[0, :, :m] = Li
+    w[0, :, m:] = R @ inputs
+    e1 = np.hstack([-phik, A @ inputs])
     for lag in range(1, window):
-        impulse[lag] = H @ e
-        e = A @ e
-    w = solve_triangular(L, impulse.transpose(1, 0, 2).reshape(m, -1), lower=True).reshape(m, window, -1)
-    w = w.transpose(1, 0, 2)
+        np.matmul(R, e1, out=w[lag])
+        R = R @ A
     step = np.cumsum(w, axis=0)  # held inputs: bias (m), valves (nu), disturbances
     bias, valve = step[:, :, :m], step[:, :, m:m + nu]
     # a drift's offset at lag l is l * SCAN_H (zero at onset, as the fault layer's ramp)
     drift = _ramp(bias)
     held = np.asarray(held, bool)
     # the offsets a held disturbance puts on the readings, whitened, through the bias responses
-    offsets = solve_triangular(L, np.where(held, direct, 0.0), lower=True)
+    offsets = Li @ np.where(held, direct, 0.0)
     d_step = np.where(held, step[:, :, m + nu:] + bias @ offsets, w[:, :, m + nu:])
-    d_ramp = np.where(held, _ramp(step[:, :, m + nu:]), _ramp(w[:, :, m + nu:]))
+    d_ramp = _ramp(d_step)
     linear = np.concatenate([bias, drift, valve, d_step, d_ramp], axis=2)
-    energy = np.cumsum(np.einsum("lij,lij->lj", linear, linear), axis=0)
-    gram = np.einsum("aij,bij->jab", valve, valve)  # V_a . V_b for each valve
+    energy = np.cumsum((linear * linear).sum(axis=1), axis=0)
+    vt = np.ascontiguousarray(valve.transpose(2, 0, 1))  # (nu, M, m)
+    gram = vt @ vt.transpose(0, 2, 1)  # V_a . V_b for each valve
     for a in range(1, window):  # G[a, b] = V_a . V_b + G[a-1, b-1]
         gram[:, a, 1:] += gram[:, a - 1, :-1]
-    return Signatures(L, np.ascontiguousarray(linear), energy, np.tril(gram, -1),
-                      np.ascontiguousarray(np.einsum("jaa->aj", gram)))
+    diag = np.ascontiguousarray(np.diagonal(gram, axis1=1, axis2=2).T)
+    return Signatures(Li, np.ascontiguousarray(linear), np.ascontiguousarray(linear.transpose(1, 0, 2).reshape(m, -1)),
+                      energy, gram * _strictly_lower(window), diag)
+
+
+@lru_cache(maxsize=4)
+def _strictly_lower(window: int) -> np.ndarray:
+    return np.tri(window, k=-1)
 
 
 @dataclass(frozen=True)
@@ -172,7 +184,7 @@ class GlrBank:
         self._eps[0] = eps
         self.scans = min(self.scans + 1, self.window)
         n = self.scans
-        self._d[:n] += eps @ sig.linear[:n]
+        self._d[:n] += (eps @ sig.linear_flat).reshape(self.window, -1)[:n]
         self._e2[:n] += float(eps @ eps)
         self._valve = None
 
@@ -195,9 +207,8 @@ class GlrBank:
             n, m = self.scans, self.m
             moves = np.zeros((n, self.nu))
             moves[: n - 1] = self._u[: n - 1] - self._u[1:n]
-            t = np.empty((n, self.nu))  # sum_(b < a) G[a, b] D_b
-            for j in range(self.nu):
-                np.matmul(sig.valve_gram_lower[j, :n, :n], moves[:, j], out=t[:, j])
+            # sum_(b < a) G[a, b] D_b, every valve in one batched product
+            t = np.matmul(sig.valve_gram_lower[:, :n, :n], moves.T[:, :, None])[:, :, 0].T
             bs = self._d[:n, 2 * m:2 * m + self.nu]
             diag = sig.valve_gram_diag[:n]
             excl = lambda x: np.concatenate([np.zeros((1, self.nu)), np.cumsum(x, axis=0)[:-1]])  # noqa: E731
@@ -210,7 +221,8 @@ class GlrBank:
         n, m, nu, nw = self.scans, self.m, self.nu, self.nw
         energy = np.maximum(sig.energy[:n], 1e-300)
         d = self._d[:n]
-        lin = lambda a, b: _pick(d[:, a:b] ** 2 / energy[:, a:b], d[:, a:b] / energy[:, a:b])  # noqa: E731
+        size = d / energy
+        llr = d * size  # d^2 / C for the linear hypotheses
         nn, br, rr = self._valve_terms(sig)
         v = slice(2 * m, 2 * m + nu)
         # the valve stays where its last command put it: at the onset scan's start it is at
@@ -218,10 +230,12 @@ class GlrBank:
         # is known and the hypothesis has no free size (a valve whose command never moves
         # leaves no evidence: stuck or not, it is where it is told to be)
         a = self.stuck_offset(n)
-        llr = 2.0 * (a * d[:, v] - nn) - (a * a * energy[:, v] - 2.0 * a * br + rr)
-        stuck = _pick(llr, a)
+        llr[:, v] = 2.0 * (a * d[:, v] - nn) - (a * a * energy[:, v] - 2.0 * a * br + rr)
+        size[:, v] = a
+        best = _pick(llr, size)
         w0 = 2 * m + nu
-        return lin(0, m), lin(m, 2 * m), stuck, lin(w0, w0 + nw), lin(w0 + nw, w0 + 2 * nw)
+        cut = lambda lo, hi: Best(best.llr[lo:hi], best.lag[lo:hi], best.size[lo:hi])  # noqa: E731
+        return cut(0, m), cut(m, 2 * m), cut(2 * m, w0), cut(w0, w0 + nw), cut(w0 + nw, w0 + 2 * nw)
 
     def freed(self, sig: Signatures, valve: int, held: float) -> tuple[float, int]:
         """A valve the filter holds at ``held`` has been following its command since some
