@@ -57,11 +57,13 @@ class PcaModel:
     spe_limit: float
     eta_limit: np.ndarray
     forgetting: float  # the exponential filter's weight on the past (Dunia et al.: 0.9-0.99)
+    live: np.ndarray  # the variables in the model (those that moved in the training records)
 
     @property
     def residual_projector(self) -> np.ndarray:
+        """I - P P' on the model's variables (zero rows and columns for the others)."""
         P = self.loadings
-        return np.eye(P.shape[0]) - P @ P.T
+        return np.diag(self.live.astype(float)) - P @ P.T
 
     def scaled(self, x: np.ndarray) -> np.ndarray:
         return (np.asarray(x, float) - self.mean) / self.scale
@@ -69,15 +71,18 @@ class PcaModel:
 
 def fit(records: list[np.ndarray], forgetting: float = 0.95, alpha: float = 0.01) -> PcaModel:
     """The model from fault-free records (each (samples, variables), consecutive scans).
-    The number of components minimizes the total variance of the reconstruction error
-    (Qin and Dunia 2000); variables that never move (held commands) carry no information
-    and are scaled by one."""
+    Variables that never move in them (held commands) carry no information: they stay out
+    of the model (a loading of zero, never reconstructed). The number of components
+    minimizes the total variance of the reconstruction error over the others (Qin and
+    Dunia 2000): for each variable, u_i = xi' C R C xi / (xi' C xi)^2 with C the residual
+    projector of l components and R the correlation matrix."""
     X = np.vstack(records)
     mean = X.mean(axis=0)
     sd = X.std(axis=0)
-    scale = np.where(sd > 1e-9 * np.maximum(np.abs(mean), 1.0), sd, 1.0)
-    Z = (X - mean) / scale
-    R = np.cov(Z, rowvar=False)
+    live = sd > 1e-9 * np.maximum(np.abs(mean), 1.0)
+    scale = np.where(live, sd, 1.0)
+    Z = ((X - mean) / scale)[:, live]
+    R = np.corrcoef(Z, rowvar=False)
     w, V = np.linalg.eigh(R)
     order = np.argsort(w)[::-1]
     w, V = w[order], V[:, order]
@@ -85,14 +90,14 @@ def fit(records: list[np.ndarray], forgetting: float = 0.95, alpha: float = 0.01
     best, best_l = np.inf, 1
     for l in range(1, n):
         Ct = np.eye(n) - V[:, :l] @ V[:, :l].T
-        denom = np.diag(Ct) ** 2
-        ok = np.diag(Ct) > 1e-9
-        u = np.diag(Ct @ R @ Ct)[ok] / denom[ok]
-        vre = float(np.sum(u / np.maximum(np.diag(R)[ok], 1e-12)))
+        c = np.diag(Ct)
+        vre = float(np.sum(np.diag(Ct @ R @ Ct) / c ** 2))
         if vre < best:
             best, best_l = vre, l
-    P = V[:, :best_l]
-    base = PcaModel(mean, scale, P, _spe_limit(np.maximum(w[best_l:], 0.0), alpha), np.zeros(n), forgetting)
+    P = np.zeros((mean.size, best_l))
+    P[live] = V[:, :best_l]
+    base = PcaModel(mean, scale, P, _spe_limit(np.maximum(w[best_l:], 0.0), alpha), np.zeros(mean.size), forgetting,
+                    live)
     # the filtered index's fault-free 0.1 % quantile, record by record
     etas = []
     for rec in records:
@@ -101,7 +106,7 @@ def fit(records: list[np.ndarray], forgetting: float = 0.95, alpha: float = 0.01
             mon.step(x)
             etas.append(mon.eta.copy())
     eta = np.array(etas[len(etas) // 20:])  # past the filters' start-up
-    return PcaModel(mean, scale, P, base.spe_limit, np.quantile(eta, 0.001, axis=0), forgetting)
+    return PcaModel(mean, scale, P, base.spe_limit, np.quantile(eta, 0.001, axis=0), forgetting, live)
 
 
 @dataclass(frozen=True)
@@ -119,7 +124,7 @@ class SviMonitor:
         self.model = model
         self._C = model.residual_projector
         self._diag = np.diag(self._C)
-        self._live = self._diag > 1e-9
+        self._live = model.live & (self._diag > 1e-9)
         self.confirm_scans = confirm_scans
         self.scan = 0
         self.spe = 0.0  # filtered

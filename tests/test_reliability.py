@@ -107,6 +107,15 @@ def _bad_cases(tmp: Path, campaign: Path) -> dict[str, list[str]]:
         "shadow-step of an unsupervised campaign": ["study", "shadow-step", "--campaign", str(campaign)],
         "shadow-step --horizon-h 0": ["study", "shadow-step", "--campaign", str(campaign), "--horizon-h", "0"],
         "shadow-step --limit 0": ["study", "shadow-step", "--campaign", str(campaign), "--limit", "0"],
+        "detection --fdi-threshold -1": ["study", "detection", "--out", out, "--fdi-threshold", "-1"],
+        "detection --fdi-false-alarm 0": ["study", "detection", "--out", out, "--fdi-false-alarm", "0"],
+        "detection --fdi-odds 0.5": ["study", "detection", "--out", out, "--matrix", "--fdi-odds", "0.5"],
+        "detection --fdi-tags unknown": ["study", "detection", "--out", out, "--matrix",
+                                         "--fdi-tags", "reactor_pressure,no_such_tag"],
+        "detection --fdi-tags analyzer": ["study", "detection", "--out", out, "--fdi-tags", "product_g"],
+        "detection --fdi-valves unknown": ["study", "detection", "--out", out, "--fault-free", "--fdi-valves", "purge"],
+        "detection --workers 0": ["study", "detection", "--out", out, "--matrix", "--workers", "0"],
+        "detection --out is a file": ["study", "detection", "--out", str(tmp / "f.txt"), "--matrix"],
     }
 
 

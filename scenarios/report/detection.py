@@ -124,7 +124,7 @@ def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = B
             truth = _true_size(first_fault, sim)
             fdi_err = abs(right[0].magnitude - truth) / max(abs(truth), 1e-12)
         if svi_found is None and pca.finding is not None and now >= fault_h - 1e-9:
-            svi_found = (pca.finding.variable, now - fault_h)
+            svi_found = (pca.finding.variable + (" (valve)" if pca.finding.on_valve else ""), now - fault_h)
     t_scan = (rec.scan_steps[:len(ests)] + STEPS_PER_SCAN) * STEP_H  # the end of each scan
     flag = np.array([any(abs(e.sensor_bias[t]) > BIAS_FLAG_SIGMAS * e.sensor_bias_std[t] for t in bias_tags)
                      for e in ests])

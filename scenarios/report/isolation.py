@@ -80,19 +80,19 @@ class Row:
     kind: str
     sign: int
     idv: int
-    magnitude: float
-    truth: float  # the true size at onset + the criterion's window: bias, rate, held reading or position
+    injected: float  # the bias or the rate injected (0 for a freeze or a stuck valve)
+    truth: float  # the true size: bias, rate, held reading or position
     # model-based
     isolated_h: float | None  # delay from onset to the right tag and kind first held (None: never)
     first_tag: str | None  # what it isolated first, and when (delay)
     first_kind: str | None
     first_h: float | None
     wrong_before: bool  # another instrument was held before the right one (or instead)
-    magnitude: float | None
-    magnitude_error: float | None  # relative, at onset + CRITERION_H (or at isolation, if later)
+    estimated: float | None  # the estimated size at onset + CRITERION_H (or at the end, if isolated later)
+    magnitude_error: float | None  # |estimated - truth| / |truth|
     onset_error_h: float | None
     # data-driven
-    svi_variable: str | None
+    svi_variable: str | None  # "tag" for a transmitter, "tag (valve)" for a valve's command
     svi_h: float | None
     svi_magnitude_error: float | None
 
@@ -193,7 +193,7 @@ def run_case(case: Case, seed: int = 1, settings: FdiSettings | None = None) -> 
     found = state["svi"]
     svi_h = None if found is None else found.since_scan * SCAN_H + SCAN_H - ONSET_H
     svi_err = None
-    if found is not None and found.variable == case.tag and case.criterion:
+    if found is not None and found.variable == case.tag and found.on_valve == case.kind.on_valve and case.criterion:
         svi_err = abs(found.size - truth) / abs(truth)
     first = state["first"]
     return Row(case.tag, case.kind.value, case.sign, case.idv, case.magnitude, truth,
@@ -202,7 +202,8 @@ def run_case(case: Case, seed: int = 1, settings: FdiSettings | None = None) -> 
                None if first is None else round(first[2], 4), state["wrong"],
                state["mag"], None if err is None else round(err, 4),
                None if state["onset"] is None else round(state["onset"], 4),
-               None if found is None else found.variable, None if svi_h is None else round(svi_h, 4),
+               None if found is None else found.variable + (" (valve)" if found.on_valve else ""),
+               None if svi_h is None else round(svi_h, 4),
                None if svi_err is None else round(svi_err, 4))
 
 
