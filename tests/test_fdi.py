@@ -6,6 +6,8 @@ closed loop. The isolation matrix over every tag is the slow tier's and the stud
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -218,3 +220,28 @@ def test_a_fault_free_run_isolates_nothing():
 def test_settings_out_of_range_are_refused_by_name(kwargs, message):
     with pytest.raises(ValueError, match=message):
         FdiSettings(**kwargs)
+
+
+def test_a_supervised_episode_holds_what_the_estimate_isolated():
+    """scripted-fdi on the second suite's 320-kPa low pressure transmitter (M2, from 3 h):
+    the isolation invokes the layer as an alarm does, the summary carries the finding, the
+    shadow holds it (so its held projection sees the trip the plain estimate cannot), and the
+    rule table compensates the loop through its set-point."""
+    from scenarios.campaign import BENCHMARK_V2
+    from scenarios.configs import config
+    from scenarios.episode import supervised_run
+    from scenarios.model import load_suite
+
+    suite = load_suite(BENCHMARK_V2)
+    _result, run = supervised_run(suite.scenario("M2"), suite.seeds[0], config("scripted-fdi"), horizon_h=5.0)
+    after = [e for e in run.log if e["time_h"] > 3.0]
+    first = after[0]
+    assert first["trigger"] == "new_alarm" and first["time_h"] < 3.3  # invoked by the finding, not the clock
+    health = first["summary"]["instrument_health"]
+    assert [(h["tag"], h["kind"]) for h in health] == [("reactor_pressure", "bias")]
+    assert abs(health[0]["magnitude"] + 320.0) <= 5.0 and abs(health[0]["since_h"] - 3.0) <= 0.02
+    assert [f["tag"] for f in first["shadow"]["faults"]] == ["reactor_pressure"]
+    proposal = json.loads(first["attempts"][0]["proposal"])
+    assert proposal["diagnosis"] == "sensor_fault"
+    assert proposal["action"] == {"kind": "setpoint", "setpoint": "reactor_pressure",
+                                  "value": pytest.approx(2705.0 - 86.25, abs=0.01)}

@@ -17,10 +17,12 @@ from scenarios.compare import compare
 from scenarios.results import CampaignSummary, ladder_markdown
 
 LADDER = ("baseline", "reference", "scripted", "scripted-oracle", "search", "search-oracle")
-EXTRA = ("scripted-bias", "search-bias")
+EXTRA = ("scripted-bias", "search-bias", "scripted-fdi", "search-fdi")
 PAIRS = (("reference", "baseline"), ("scripted", "reference"), ("scripted-oracle", "scripted"),
          ("search", "scripted"), ("search-oracle", "search"), ("search-oracle", "scripted-oracle"),
-         ("scripted-bias", "scripted"), ("search-bias", "search"), ("search-bias", "scripted-bias"))
+         ("scripted-bias", "scripted"), ("search-bias", "search"), ("search-bias", "scripted-bias"),
+         ("scripted-fdi", "scripted"), ("search-fdi", "search"), ("search-fdi", "scripted-fdi"),
+         ("search-oracle", "search-fdi"), ("search-fdi", "search-bias"))
 
 
 def main(root: Path) -> None:
