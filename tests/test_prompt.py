@@ -72,3 +72,26 @@ def test_decision_parser():
     assert extract_decision(escaped) == decision  # a server's escaped template imitated by the model
     assert extract_decision("no JSON here") is None
     assert extract_decision('{"diagnosis": "none", "action": {"kind": ') is None  # truncated
+
+
+def test_part_b_describes_instrument_health_only_for_the_isolating_estimate(tmp_path):
+    """The fdi configurations' Part B says what the summary's instrument_health field is;
+    every other configuration's Part B is what it was (its hash unchanged), and a model
+    configuration with the fdi shadow start gets the former."""
+    from scenarios.configs import ModelOptions, config
+    from scenarios.episode import supervisor_for
+    from scenarios.campaign import BENCHMARK_V2
+    from scenarios.model import load_suite
+
+    plain, health = prompt.system_prompt(), prompt.system_prompt(instrument_health=True)
+    assert "instrument_health" not in plain.part_b and "instrument_health" in health.part_b
+    assert plain.part_b_sha256 == prompt.system_prompt(prompt.BASELINE).part_b_sha256
+    assert health.part_b.replace(" " + prompt.INSTRUMENT_HEALTH_NOTE, "") == plain.part_b
+    scenario = load_suite(BENCHMARK_V2).scenario("M2")
+    replay = ModelOptions(cache_dir=str(tmp_path), mode="replay")  # no key, no network
+    fdi = supervisor_for(config("sonnet5-high-fdi"), scenario, 1, replay)
+    assert fdi.prompt.part_b_sha256 == health.part_b_sha256
+    assert supervisor_for(config("sonnet5-high"), scenario, 1, replay).prompt.part_b_sha256 == plain.part_b_sha256
+    out = subprocess.run([sys.executable, "-m", "scenarios.cli", "describe", "--instrument-health"], capture_output=True,
+                         text=True, check=True).stdout
+    assert "instrument_health" in out
