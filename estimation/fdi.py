@@ -914,7 +914,6 @@ class FdiEstimator:
     def _releases(self, xmv: np.ndarray, y: np.ndarray, frozen: np.ndarray) -> bool:
         """Release every isolated fault whose instrument looks sound again."""
         keep, changed = [], False
-        est = self._ekf.estimate()
         for f in self._faults:
             sound = False
             if f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT):

@@ -100,7 +100,7 @@ def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gam
     m, nu, nw = H.shape[0], gamma_u.shape[1], process.shape[1]
     # L^-1 once, by a triangular solve; then every whitening is one small product (the
     # factor of a 22 x 22 covariance is well conditioned)
-    Li = solve_triangular(np.linalg.cholesky(S), np.eye(S.shape[0]), lower=True, check_finite=False)
+    Li = np.linalg.inv(np.linalg.cholesky(S))
     phik = phi @ K
     A = phi - phik @ H
     inputs = np.hstack([gamma_u, process])
@@ -221,8 +221,7 @@ class GlrBank:
         n, m, nu, nw = self.scans, self.m, self.nu, self.nw
         energy = np.maximum(sig.energy[:n], 1e-300)
         d = self._d[:n]
-        size = d / energy
-        llr = d * size  # d^2 / C for the linear hypotheses
+        llr = d * d / energy  # d^2 / C for the linear hypotheses
         nn, br, rr = self._valve_terms(sig)
         v = slice(2 * m, 2 * m + nu)
         # the valve stays where its last command put it: at the onset scan's start it is at
@@ -231,8 +230,11 @@ class GlrBank:
         # leaves no evidence: stuck or not, it is where it is told to be)
         a = self.stuck_offset(n)
         llr[:, v] = 2.0 * (a * d[:, v] - nn) - (a * a * energy[:, v] - 2.0 * a * br + rr)
-        size[:, v] = a
-        best = _pick(llr, size)
+        lag = np.argmax(llr, axis=0)
+        cols = np.arange(llr.shape[1])
+        size = d[lag, cols] / energy[lag, cols]  # the fitted size at each best onset
+        size[v] = a[lag[v], cols[v] - 2 * m]
+        best = Best(llr[lag, cols], lag, size)
         w0 = 2 * m + nu
         cut = lambda lo, hi: Best(best.llr[lo:hi], best.lag[lo:hi], best.size[lo:hi])  # noqa: E731
         return cut(0, m), cut(m, 2 * m), cut(2 * m, w0), cut(w0, w0 + nw), cut(w0 + nw, w0 + 2 * nw)
