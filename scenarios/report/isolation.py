@@ -95,10 +95,38 @@ class Row:
     svi_variable: str | None  # "tag" for a transmitter, "tag (valve)" for a valve's command
     svi_h: float | None
     svi_magnitude_error: float | None
+    # the evidence at onset + CRITERION_H, for the reason of a miss
+    llr_right: float | None = None  # the injected tag and kind's log-likelihood ratio
+    rival: str | None = None  # the strongest other instrument hypothesis ("tag kind")
+    llr_rival: float | None = None
+    process: str | None = None  # the process changes the filter took in by then
+    threshold: float | None = None
 
     @property
     def met(self) -> bool:
         return self.isolated_h is not None and self.isolated_h <= CRITERION_H + 1e-9 and not self.wrong_before
+
+    @property
+    def reason(self) -> str:
+        """Why a case missed the criterion, from what the tests saw at onset + CRITERION_H
+        (empty for a case that met it)."""
+        if self.met:
+            return ""
+        if self.wrong_before and self.first_tag is not None:
+            return f"{self.first_tag} {self.first_kind} isolated first"
+        if self.isolated_h is not None:
+            return f"isolated late ({self.isolated_h:.2f} h)"
+        if self.llr_right is None or self.threshold is None:
+            return "not isolated"
+        if self.llr_right < self.threshold:
+            return f"below the threshold (LLR {self.llr_right:.1f} < {self.threshold:.1f})"
+        if self.first_tag == self.tag:
+            return f"isolated as {self.first_kind}"
+        if self.process:
+            return f"taken as a process change ({self.process})"
+        if self.rival is not None and self.llr_rival is not None and self.llr_rival >= self.llr_right - 9.21:
+            return f"not separable from {self.rival} (LLR {self.llr_right:.1f} against {self.llr_rival:.1f})"
+        return f"held back by the fit or authority test (LLR {self.llr_right:.1f})"
 
 
 def cases() -> list[Case]:
@@ -180,6 +208,14 @@ def run_case(case: Case, seed: int = 1, settings: FdiSettings | None = None) -> 
         if state["right"] is not None and state["mag"] is None and now >= ONSET_H + CRITERION_H - 1e-9:
             f = next((g for g in r.fdi.isolated() if g.tag == case.tag and g.kind is case.kind), None)
             state["mag"] = None if f is None else f.magnitude
+        if "evidence" not in state and now >= ONSET_H + CRITERION_H - 1e-9:
+            ev = r.fdi.evidence()
+            mine = [e.llr for e in ev if e.tag == case.tag and e.kind is case.kind]
+            others = [e for e in ev if e.tag != case.tag]
+            rival = max(others, key=lambda e: e.llr) if others else None
+            changes = ", ".join(sorted({f"{c.signal} {c.shape}" for c in r.fdi.process_changes()
+                                        if c.onset_scan * SCAN_H >= ONSET_H - 0.1}))
+            state["evidence"] = (mine[0] if mine else None, rival, changes or None)
         if state["svi"] is None and r.svi.finding is not None:
             state["svi"] = r.svi.finding
 
@@ -188,6 +224,7 @@ def run_case(case: Case, seed: int = 1, settings: FdiSettings | None = None) -> 
     if state["right"] is not None and state["mag"] is None:  # isolated after the window: its size at the end
         f = next((g for g in readers.fdi.isolated() if g.tag == case.tag and g.kind is case.kind), None)
         state["mag"] = None if f is None else f.magnitude
+    mine, rival, changes = state.get("evidence", (None, None, None))
     truth = _truth(case, sim)
     err = None if state["mag"] is None else abs(state["mag"] - truth) / max(abs(truth), 1e-12)
     found = state["svi"]
@@ -204,7 +241,10 @@ def run_case(case: Case, seed: int = 1, settings: FdiSettings | None = None) -> 
                None if state["onset"] is None else round(state["onset"], 4),
                None if found is None else found.variable + (" (valve)" if found.on_valve else ""),
                None if svi_h is None else round(svi_h, 4),
-               None if svi_err is None else round(svi_err, 4))
+               None if svi_err is None else round(svi_err, 4),
+               None if mine is None else round(mine, 2),
+               None if rival is None else f"{rival.tag} {rival.kind.value}",
+               None if rival is None else round(rival.llr, 2), changes, readers.fdi.settings.llr_threshold())
 
 
 def _one_thread(fn, *args):
@@ -235,15 +275,26 @@ def matrix_table(rows: list[Row]) -> str:
     lines = [f"Criterion (bias of {CRITERION_SIGMAS:g} noise deviations, or a drift reaching it in 1 h, isolated "
              f"to the right tag and kind within {CRITERION_H:g} h): {met}/{len(crit)} "
              f"({met / max(len(crit), 1):.3f}).", "",
+             "| condition | bias | drift | freeze | stuck valve | criterion |", "| --- | --- | --- | --- | --- | --- |"]
+    for idv in sorted({r.idv for r in rows}):
+        mine = [r for r in rows if r.idv == idv]
+        cells = []
+        for kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT, FaultKind.SENSOR_FREEZE, FaultKind.VALVE_STUCK):
+            k_rows = [r for r in mine if r.kind == kind.value]
+            cells.append(f"{sum(r.met for r in k_rows)}/{len(k_rows)}")
+        c_rows = [r for r in mine if r.kind in (FaultKind.SENSOR_BIAS.value, FaultKind.SENSOR_DRIFT.value)]
+        cells.append(f"{sum(r.met for r in c_rows) / max(len(c_rows), 1):.3f}")
+        lines.append(f"| {'base' if idv == 0 else f'IDV {idv}'} | " + " | ".join(cells) + " |")
+    lines += ["", "Isolated within the criterion's time, to the right tag and kind, with nothing else isolated first.", "",
              "| condition | tag | kind | sign | isolated after (h) | first isolated | magnitude error | "
-             "onset error (h) | PCA/SVI isolated | after (h) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "onset error (h) | PCA/SVI isolated | after (h) | why missed |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         first = "-" if r.first_tag is None else f"{r.first_tag} {r.first_kind} ({r.first_h:.2f} h)"
         lines.append(f"| {'base' if r.idv == 0 else f'IDV {r.idv}'} | {r.tag} | {r.kind} | "
                      f"{'+' if r.sign > 0 else '-' if r.sign < 0 else ''} | {_d(r.isolated_h)} | {first} | "
                      f"{_d(r.magnitude_error, '{:.3f}')} | {_d(r.onset_error_h)} | {r.svi_variable or '-'} | "
-                     f"{_d(r.svi_h)} |")
+                     f"{_d(r.svi_h)} | {r.reason} |")
     return "\n".join(lines) + "\n"
 
 
