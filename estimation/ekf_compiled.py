@@ -1,4 +1,4 @@
-"""The EKF's arithmetic without the generic 97 x 97 algebra (issue 15): the same filter
+"""The EKF's arithmetic without the generic 97 x 97 algebra (docs/estimation.md, "Speed"): the same filter
 as ``estimation.ekf.ReferenceEKF`` (filterpy), computed with its structure.
 
 * **One-step Jacobian** by the chain rule through the four RK4 stages: one compiled call

@@ -23,10 +23,10 @@ from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 
 SMOOTH_H = 0.1  # trailing boxcar applied to every residual (one gas-analyzer period)
-WINDOW_H = 4.0  # W: the trailing window of the statistics (issue)
+WINDOW_H = 4.0  # W: the trailing window of the statistics (the paper's W = 4 h, section on the summary)
 GUARD_H = 0.2  # the most recent samples left out of the statistics (the smoothing support)
 MIN_BASELINE_H = 1.0  # in-tolerance samples a window needs before its statistics are used
-Z_FLAG = 2.0  # flag beyond 2 sigma (issue)
+Z_FLAG = 2.0  # flag beyond 2 sigma of the rolling deviation (the paper's reporting rule)
 
 
 def _truncated_sd_factor(z: float) -> float:

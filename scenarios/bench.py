@@ -8,8 +8,8 @@ start-up a command and a campaign worker pay (in a fresh interpreter), a 48-h cl
 through ``tep-asm simulate`` - and, when asked, the fresh-machine compile of the
 sensitivity Jacobians and a report over two campaigns. Figures are best of a few
 repeats; the machine's speed varies, so the ratios measured in this one run are what
-compares. ``rows`` restates the issue's table: figure, goal, simulated hours per wall
-second where a figure simulates time.
+compares. ``rows`` is the table of docs/benchmark.md's "Speed": figure, goal, simulated
+hours per wall second where a figure simulates time.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from scenarios.episode import run_episode
 from scenarios.model import load_suite
 from tep_casadi.bench import best_time_s
 
-EPISODE = ("S1", 1)  # the issue's 48-h scripted episode: a compound fault, seed 1
+EPISODE = ("S1", 1)  # the timed 48-h scripted episode: a compound fault, seed 1
 STUDIO_H_PER_S = 47.0  # tep-studio's published RK4 figure, simulated hours per second
 
 
@@ -81,7 +81,7 @@ LABEL_ACTIONS = (  # eight admissible proposals of the stress set's kinds, label
 
 def labelling_times(repeats: int = 3) -> dict[str, float]:
     """Ground-truth labels (scenarios.truth) for eight proposals at one invocation of the
-    issue's episode (4 h into S1 seed 1): the true plant under each and holding over 6 h,
+    timed episode (4 h into S1 seed 1): the true plant under each and holding over 6 h,
     in one batched call and one proposal at a time (each with its own holding run, as a
     labeller without batching pays)."""
     from asm.protocol import Reply
@@ -170,7 +170,7 @@ GYM_HORIZON_H = 8.0  # S1 seed 1 held trips at 5.65 h: five steps of 0.25-2 h, t
 
 def gym_step_times(repeats: int = 3) -> dict[str, float]:
     """One Gymnasium step (``scenarios.gym_env``: the agent's proposal judged, the
-    episode run to the next invocation and its summary read) over the issue's episode
+    episode run to the next invocation and its summary read) over the timed episode
     held, ``repeats`` times, one BLAS thread: median, fastest and slowest step, and the
     simulated hours a step covers on average (the invocation intervals vary)."""
     import numpy as np

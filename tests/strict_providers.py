@@ -225,7 +225,7 @@ OPENROUTER_FIELDS = {"reasoning", "provider", "usage", "transforms", "models", "
 REASONING_EFFORTS = {"xhigh", "high", "medium", "low", "minimal", "none"}  # OR_REASONING
 # tool_choice values documented per model. DeepSeek: none/auto/required (its chat-completion
 # reference, ChatCompletionToolChoice, https://api-docs.deepseek.com/api/create-chat-completion).
-# GLM on z-ai: only the default "auto" was found documented (issue 13, finding 5).
+# GLM on z-ai: only the default "auto" is documented.
 TOOL_CHOICES = {"z-ai/glm-5.2": {"auto"}, "deepseek/deepseek-v4-flash": {"none", "auto", "required"}}
 
 
@@ -268,7 +268,7 @@ class StrictOpenRouter(FakeProvider):
             params = tool["function"].get("parameters") or {}
             if params.get("type") != "object":
                 # SDK shared_params.FunctionDefinition.parameters: "described as a JSON Schema object";
-                # DeepSeek reported to refuse other top-level schemas (issue 13, finding 1)
+                # DeepSeek is reported to refuse other top-level schemas
                 return (f"Invalid schema for function '{tool['function']['name']}': schema must be a JSON Schema "
                         f"of 'type: \"object\"', got 'type: \"{params.get('type')}\"'."), None
         if choice is not None and not tools:

@@ -1,4 +1,4 @@
-"""Sensor-bias states in the EKF (issue 16, deliverable 6): validation of the tags, the
+"""Sensor-bias states in the EKF: validation of the tags, the
 default filter unchanged (bit for bit against the filter before bias states), the shadow
 source's held biases, and (slow) a biased reactor-pressure transmitter estimated in the
 closed loop. The structured-vs-reference agreement with a bias state is in

@@ -1,4 +1,4 @@
-"""Fused scans and batched rollouts change the speed, never the run (issue 15).
+"""Fused scans and batched rollouts change the speed, never the run.
 
 The closed loop run many scans per compiled call, the ASM loop run to its next event in
 one call, and K shadow rollouts run in one batched call must each give, bit for bit,

@@ -9,8 +9,9 @@ constrained variables against the 1.8-s rollout at every scan end: reactor press
 worst case over all starts, how often the two disagree on whether (and when) the
 shadow trips, and what a rollout costs at each step.
 
-The rule the speed issue states: a coarser step becomes the default only if its RMS
-pressure error stays under 1 kPa.
+The rule (docs/estimation.md, "The shadow's step"): a coarser step becomes the default
+only if its RMS pressure error stays under 1 kPa, a small fraction of the validator's
+50-kPa pressure floor.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN
 
 VARIABLES = (("reactor_pressure", "kPa"), ("reactor_temperature", "degC"), ("reactor_level", "%"),
              ("separator_level", "%"), ("stripper_level", "%"))
-PRESSURE_RULE_KPA = 1.0  # the issue's bound on the RMS pressure error of a default shadow step
+PRESSURE_RULE_KPA = 1.0  # the bound on the RMS pressure error of a default shadow step
 
 
 @dataclass(frozen=True)
