@@ -1,10 +1,12 @@
 """The ASM loop: the closed loop with the decision layer in it (paper, Methods), free of
 any scenario.
 
-Per 36-s scan: the alarms step on the measurement; the invocation policy decides; on an
-invocation the summary is built from the measured window, the supervisor proposes, the
-validator judges (one revision allowed) and an accepted action takes effect after the
-decision latency. Simulated time only. Every invocation is logged with its summary,
+Per 36-s scan: the **alarms** step on the measurement (``_alarms``); the **invocation**
+policy decides (``_invocation``); on an invocation the **summary** is built from the
+measured window (``_summary``), the supervisor makes its **proposal** (``_proposal``), the
+validator's **verdict** judges it, one revision allowed (``_verdict``), and an accepted
+action is **scheduled** (``_schedule``) to take **effect** after the decision latency
+(``_effect``). Simulated time only. Every invocation is logged with its summary,
 proposal, verdict and reasons.
 
 The loop reads only what a control room has: the measurement, the regulatory layer's own
@@ -16,16 +18,17 @@ benchmark's episode runner, or a user's script - builds the plant and scores the
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Generator, Protocol, Sequence, TypedDict
 
 import numpy as np
 
 from asm import alarms as alarm_mod
-from asm.interface import Diagnosis, Reason, parse_proposal
-from asm.invocation import InvocationPolicy, InvocationState, decide, effective_at
+from asm.interface import Diagnosis, Proposal, Reason, parse_proposal
+from asm.invocation import InvocationPolicy, InvocationState, Trigger, decide, effective_at
 from asm.protocol import Reply, Request, ShadowContext, Supervisor
-from asm.summary import CONSTRAINED, OVERRIDES, TREND_WINDOW_H, PlanCheck, RecentAction, SummaryInputs, build
+from asm.summary import (CONSTRAINED, OVERRIDES, TREND_WINDOW_H, PlanCheck, RecentAction, Summary, SummaryInputs,
+                         build)
 from asm.transcript import Transcript
 from asm.validator import (Recheck, ValidatorMode, ValidatorSettings, ValidatorState, deviated, is_reversion,
                            plan_recheck, validate)
@@ -406,164 +409,252 @@ class LoopSession:
         return self._run
 
 
+@dataclass
+class _LoopState:
+    """What the loop carries from scan to scan (its own; the caller gets ``LoopRun``)."""
+
+    changes: list[SetpointChange]  # scheduled set-point changes, by time
+    # the layer's own entries of ``changes`` (staged procedure stages not yet applied), by
+    # identity: the caller's scheduled changes are not commitments of the layer
+    commitments: list[SetpointChange] = field(default_factory=list)
+    parts: list[ScanRecord] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)  # the trend window's scan ends
+    ys: list[np.ndarray] = field(default_factory=list)
+    snaps: list[_Snapshot] = field(default_factory=list)
+    alarms: alarm_mod.AlarmState = field(default_factory=alarm_mod.AlarmState)
+    invocation: InvocationState = field(default_factory=InvocationState)
+    validator: ValidatorState = field(default_factory=ValidatorState)
+    findings: set[tuple[str, FaultKind]] = field(default_factory=set)  # the estimate's instrument faults, last scan
+    pending: tuple[float, Action] | None = None  # an accepted action and when it takes effect
+    taken: list[_Taken] = field(default_factory=list)
+    log: list[InvocationEntry] = field(default_factory=list)
+    diagnoses: list[Diagnosis] = field(default_factory=list)
+    transcripts: list[Transcript] = field(default_factory=list)
+    accepted: int = 0
+    rejected: int = 0
+    faults: int = 0
+    shutdown: bool = False
+    done: int = 0  # scans run
+
+
+@dataclass(frozen=True)
+class _Invocation:
+    """One invocation's view: the summary, the shadow its proposal is judged on, and the
+    plant's state the proposal is made in."""
+
+    now_h: float
+    trigger: Trigger
+    summary: Summary
+    context: ShadowContext
+    shadow: Callable[[Action | None], Outcome]
+    batch: Callable[[Sequence[Action | None]], list[Outcome]]
+    reversion: SetpointAction | None
+    setpoints: dict[str, float]
+    active: dict[str, bool]
+
+
+def _effect(st: _LoopState, sim: ClosedLoopSimulator) -> bool:
+    """The action taking effect: scheduled set-point changes now due, and the accepted
+    action once its decision latency has passed (a staged procedure's later stages join the
+    schedule as the layer's commitments). True: an ordered shutdown has ended the run."""
+    now = sim.time_h
+    while st.changes and st.changes[0].time_h <= now + 1e-9:
+        c = st.changes.pop(0)
+        st.commitments = [x for x in st.commitments if x is not c]
+        sim.set_setpoint(c.name, c.value)
+    if st.pending is not None and now >= st.pending[0] - 1e-9:
+        current = dict(zip(tags.SETPOINTS.names, sim.setpoints.tolist()))
+        staged = list(later_steps(st.pending[1], current, now))
+        st.shutdown = apply(st.pending[1], sim)
+        st.pending = None
+        if st.shutdown:
+            return True
+        st.changes = sorted(st.changes + staged, key=lambda c: c.time_h)
+        st.commitments += staged
+    return False
+
+
+def _alarms(st: _LoopState, source: ShadowSource, now: float, y: np.ndarray) -> bool:
+    """The alarms step on the measurement; a new finding of the estimator's fault
+    isolation is an instrument alarm (none where the estimate isolates nothing). True: an
+    alarm began this scan."""
+    st.alarms, events = alarm_mod.step(st.alarms, now, y)
+    found = {(f.tag, f.kind) for f in source.instrument_health()}
+    new_finding, st.findings = bool(found - st.findings), found
+    return bool(events.onsets) or new_finding
+
+
+def _invocation(st: _LoopState, policy: InvocationPolicy, now: float, alarmed: bool) -> Trigger | None:
+    """The invocation policy decides; no invocation while an accepted action is pending."""
+    trigger, st.invocation = decide(policy, st.invocation, now, alarmed)
+    return trigger if st.pending is None else None
+
+
+def _scans(st: _LoopState, sim: ClosedLoopSimulator, source: ShadowSource, policy: InvocationPolicy,
+           stretch: int, window: int) -> tuple[Trigger, ScanRecord] | None:
+    """Run the closed loop to the next event it knows of in one call, then read the scans
+    one by one: the source observes each, the alarms step, the policy decides. Where it
+    invokes, the loop resumes from that scan's recorded end, so the trajectory is the one
+    scan-by-scan stepping gives. Returns the trigger and its scan (None: no invocation)."""
+    now = sim.time_h
+    setpoints = sim.setpoints.copy()
+    controller = sim.controller.copy()
+    fused = sim.advance(stretch, keep_ends=True)
+    for i in range(len(fused.scan_steps)):
+        st.snaps.append(_Snapshot(now, source.snapshot(), controller, setpoints))
+        rec = fused.scan(i)
+        st.parts.append(rec)
+        st.done += 1
+        end = rec.ends[0]
+        if end.plant.trip_step is not None:
+            return None
+        source.observe(rec)
+        controller = end.controller
+        now = end.plant.time_h
+        y = rec.y[-1]
+        st.times.append(now)
+        st.ys.append(y)
+        st.times, st.ys, st.snaps = st.times[-window:], st.ys[-window:], st.snaps[-window:]
+        trigger = _invocation(st, policy, now, _alarms(st, source, now, y))
+        if trigger is not None:
+            if i < len(fused.scan_steps) - 1:
+                sim.resume(end)
+            return trigger, rec
+    return None
+
+
+def _summary(st: _LoopState, sim: ClosedLoopSimulator, source: ShadowSource, settings: ValidatorSettings,
+             trigger: Trigger, rec: ScanRecord, monitor: ResidualMonitor, residual_steps: int,
+             operating_target: bool) -> _Invocation:
+    """The summary, built from the measured window, and the shadow the proposal will be
+    judged on (in trajectory mode the standing commitments in every rollout, the
+    supervisor's what-if included, and the plan check)."""
+    trajectory = settings.mode is ValidatorMode.TRAJECTORY
+    now, y = st.times[-1], st.ys[-1]
+    diag = rec.diagnostics_at(len(rec.scan_steps) - 1)
+    sp = dict(zip(tags.SETPOINTS.names, sim.setpoints.tolist()))
+    active = _active(sim.controller)
+    context = ShadowContext(source.snapshot()(), sim.controller.copy(), sim.setpoints.copy(),
+                            source.held_disturbances(), st.validator, active, now, settings.shadow_step_s,
+                            source.held_faults(), tuple(st.commitments))
+    rollout = context.predictor(settings.horizon_h, with_commitments=trajectory)
+    batch = context.batch_predictor(settings.horizon_h, with_commitments=trajectory)
+    held = rollout(None)
+    plan, reversion = _plan_check(st.taken, now, y, sp, settings, batch) if trajectory else (None, None)
+
+    def shadow(action: Action | None) -> Outcome:
+        """The what-if; holding is the same rollout as the summary's projection."""
+        return held if action is None else rollout(action)
+
+    flags = monitor.evaluate_record(ScanRecord.concat(st.parts[-residual_steps:])).latest()
+    t_win = np.array(st.times)
+    summ = build(SummaryInputs(
+        time_h=t_win, xmeas=np.array(st.ys), alarms=st.alarms, setpoints=sp, saturated=diag.saturated,
+        overrides=dict(zip(OVERRIDES, (diag.pressure_override_active, diag.recycle_override_active,
+                                       diag.feed_saturation_active), strict=True)), protections=active,
+        residuals={f.name: (f.z, f.unit) for f in flags},
+        recent_actions=tuple(r for r in (t.recent(now, y) for t in st.taken) if r is not None),
+        held_projection=held, nominal=_nominal(st.snaps[0], t_win, settings.shadow_step_s),
+        operating_target=operating_target, plan_check=plan, instrument_health=source.instrument_health()))
+    return _Invocation(now, trigger, summ, context, shadow, batch, reversion, sp, active)
+
+
+def _verdict(st: _LoopState, reply: Reply, call: _Invocation,
+             settings: ValidatorSettings) -> tuple[AttemptEntry, Proposal | None, bool, tuple[Reason, ...]]:
+    """The validator's verdict on one reply: a supervisor's fault holds (and says why), an
+    unparsable reply is rejected with the parser's reasons, a proposal is judged on the
+    shadow. Returns the attempt's record, the proposal, whether it was accepted, and the
+    reasons a revision is given."""
+    record: AttemptEntry = {"proposal": reply.text}
+    proposal, reasons = None, ()
+    if reply.fault is not None:
+        st.faults += 1
+        record.update(accepted=False, held=True, reasons=[reply.fault.as_dict()])
+        ok = False
+    else:
+        parsed = parse_proposal(reply.text)
+        if isinstance(parsed, tuple):
+            ok, reasons = False, parsed
+        else:
+            proposal = parsed
+            verdict, st.validator = validate(parsed, settings, st.validator, call.now_h, call.setpoints,
+                                             call.active, call.shadow, call.reversion)
+            ok, reasons = verdict.accepted, verdict.reasons
+        record.update(accepted=ok, reasons=[r.as_dict() for r in reasons])
+    if reply.transcript is not None:
+        st.transcripts.append(reply.transcript)
+        record["transcript"] = reply.transcript.as_dict()
+    return record, proposal, ok, reasons
+
+
+def _schedule(st: _LoopState, sim: ClosedLoopSimulator, call: _Invocation, action: Action,
+              policy: InvocationPolicy, settings: ValidatorSettings) -> None:
+    """An accepted action is scheduled to take effect after the decision latency, with
+    the path the shadow expects of it (what later invocations check it against)."""
+    st.accepted += 1
+    st.pending = (effective_at(policy, call.now_h), action)
+    if isinstance(action, ShutdownAction):
+        return
+    trajectory = settings.mode is ValidatorMode.TRAJECTORY
+    ctx = call.context
+    path = _action_path(ctx.start, ctx.controller, sim.setpoints, action, policy.latency_h, settings.horizon_h,
+                        ctx.w_held, settings.shadow_step_s, ctx.faults, ctx.commitments if trajectory else ())
+    moved_from = call.setpoints[action.setpoint] if isinstance(action, SetpointAction) else None
+    st.taken.append(_Taken(call.now_h, action.model_dump(mode="json"), *path, moved_from,
+                           is_reversion(action, call.reversion)))
+
+
+def _proposal(st: _LoopState, sim: ClosedLoopSimulator, call: _Invocation, settings: ValidatorSettings,
+              policy: InvocationPolicy, on_attempt: Callable[[AttemptEntry], None]) -> Generator[Request, Reply, None]:
+    """The supervisor's proposal and one revision: each reply judged (``_verdict``), an
+    accepted one scheduled (``_schedule``), the invocation logged."""
+    entry: InvocationEntry = {
+        "time_h": round(call.now_h, 6), "trigger": call.trigger.value, "summary": call.summary.document,
+        "summary_tokens": call.summary.tokens, "summary_dropped_tiers": list(call.summary.dropped_tiers),
+        "shadow": call.context.as_dict(), "attempts": []}
+    reasons: tuple[Reason, ...] = ()
+    reply: Reply | None = None
+    for _attempt in range(2):
+        reply = yield Request(call.summary, call.now_h, call.shadow, reasons, reply, call.batch)
+        record, proposal, ok, reasons = _verdict(st, reply, call, settings)
+        entry["attempts"].append(record)
+        on_attempt(record)
+        if reply.fault is not None:
+            break
+        if proposal is not None:
+            st.diagnoses.append(proposal.diagnosis)
+        if ok:
+            if proposal.action.kind != "none":
+                _schedule(st, sim, call, proposal.action, policy, settings)
+            break
+        st.rejected += 1
+    st.log.append(entry)
+
+
 def _loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], settings: ValidatorSettings,
           policy: InvocationPolicy, source: ShadowSource, n_scans: int, operating_target: bool,
           max_stretch_scans: int, on_attempt: Callable[[AttemptEntry], None]) -> Generator[Request, Reply, LoopRun]:
     """The loop as a generator: it yields each supervisor request and takes the reply
-    back. Every invocation logs the layer's standing commitments (staged procedure stages
-    not yet applied); in trajectory mode every rollout schedules them (the supervisor's
-    what-if, the validator's shadow and the expected path of an accepted action) and the
-    plan check runs (``_plan_check``)."""
-    changes = sorted(changes, key=lambda s: s.time_h)
-    # the layer's own entries of ``changes`` (staged procedure stages not yet applied), by
-    # identity: the caller's scheduled changes are not commitments of the layer
-    commitments: list[SetpointChange] = []
-    trajectory = settings.mode is ValidatorMode.TRAJECTORY
+    back. Per stretch of scans: the action taking effect (``_effect``), the scans with the
+    alarms and the invocation policy (``_scans``), and on an invocation the summary
+    (``_summary``) and the proposal with its verdict and revision (``_proposal``). Every
+    invocation logs the layer's standing commitments (staged procedure stages not yet
+    applied); in trajectory mode every rollout schedules them."""
+    st = _LoopState(sorted(changes, key=lambda s: s.time_h))
     window = int(round(TREND_WINDOW_H / SCAN_H))
-    parts: list[ScanRecord] = []
-    times: list[float] = []
-    ys: list[np.ndarray] = []
-    snaps: list[_Snapshot] = []
     monitor = ResidualMonitor()
     residual_steps = int(round((WINDOW_H + GUARD_H + 1.0) / SCAN_H))
-    a_state, inv, v_state = alarm_mod.AlarmState(), InvocationState(), ValidatorState()
-    findings: set[tuple[str, FaultKind]] = set()  # the instrument faults the estimate held at the last scan
-    pending: tuple[float, Action] | None = None
-    taken: list[_Taken] = []
-    log: list[InvocationEntry] = []
-    diagnoses: list[Diagnosis] = []
-    transcripts: list[Transcript] = []
-    accepted = rejected = faults = 0
-    shutdown = False
-    done = 0
-    while done < n_scans:
-        now = sim.time_h
-        while changes and changes[0].time_h <= now + 1e-9:
-            c = changes.pop(0)
-            commitments = [x for x in commitments if x is not c]
-            sim.set_setpoint(c.name, c.value)
-        if pending is not None and now >= pending[0] - 1e-9:
-            current = dict(zip(tags.SETPOINTS.names, sim.setpoints.tolist()))
-            staged = list(later_steps(pending[1], current, now))
-            shutdown = apply(pending[1], sim)
-            pending = None
-            if shutdown:
-                break
-            changes = sorted(changes + staged, key=lambda c: c.time_h)
-            commitments += staged
-        # Fused: the closed loop runs to the next event it knows of (a set-point change, the
-        # action falling due, a periodic invocation, the end) in one call; the layer then
-        # reads the scans one by one, and where an alarm invokes it the loop resumes from
-        # that scan's recorded end, so the trajectory is the one scan-by-scan stepping gives.
-        stretch = _stretch(min(n_scans - done, max_stretch_scans), sim.step, changes, pending, policy, inv)
-        setpoints = sim.setpoints.copy()
-        controller = sim.controller.copy()
-        fused = sim.advance(stretch, keep_ends=True)
-        invoked = False
-        for i in range(len(fused.scan_steps)):
-            snaps.append(_Snapshot(now, source.snapshot(), controller, setpoints))
-            rec = fused.scan(i)
-            parts.append(rec)
-            done += 1
-            end = rec.ends[0]
-            if end.plant.trip_step is not None:
-                break
-            source.observe(rec)
-            controller = end.controller
-            now = end.plant.time_h
-            y = rec.y[-1]
-            times.append(now)
-            ys.append(y)
-            times, ys, snaps = times[-window:], ys[-window:], snaps[-window:]
-            a_state, events = alarm_mod.step(a_state, now, y)
-            # a new finding of the estimator's fault isolation is an instrument alarm: it
-            # invokes the layer as an alarm does (none where the estimate isolates nothing)
-            found = {(f.tag, f.kind) for f in source.instrument_health()}
-            new_finding, findings = bool(found - findings), found
-            trigger, inv = decide(policy, inv, now, bool(events.onsets) or new_finding)
-            if trigger is not None and pending is None:
-                if i < len(fused.scan_steps) - 1:
-                    sim.resume(end)
-                invoked = True
-                break
+    while st.done < n_scans:
+        if _effect(st, sim):
+            break
+        stretch = _stretch(min(n_scans - st.done, max_stretch_scans), sim.step, st.changes, st.pending, policy,
+                           st.invocation)
+        invoked = _scans(st, sim, source, policy, stretch, window)
         if sim.tripped:
             break
-        if not invoked:
+        if invoked is None:
             continue
-        diag = rec.diagnostics_at(len(rec.scan_steps) - 1)
-        sp = dict(zip(tags.SETPOINTS.names, sim.setpoints.tolist()))
-        active = _active(sim.controller)
-        controller = sim.controller.copy()
-        start = source.snapshot()()
-        w_now = source.held_disturbances()
-        context = ShadowContext(start, controller, sim.setpoints.copy(), w_now, v_state, active, now,
-                                settings.shadow_step_s, source.held_faults(), tuple(commitments))
-        # trajectory mode: the standing commitments in every rollout, the supervisor's what-if included
-        rollout = context.predictor(settings.horizon_h, with_commitments=trajectory)
-        batch = context.batch_predictor(settings.horizon_h, with_commitments=trajectory)
-        held = rollout(None)
-        plan, reversion = _plan_check(taken, now, y, sp, settings, batch) if trajectory else (None, None)
-
-        def shadow(action: Action | None) -> Outcome:
-            """The what-if; holding is the same rollout as the summary's projection."""
-            return held if action is None else rollout(action)
-
-        flags = monitor.evaluate_record(ScanRecord.concat(parts[-residual_steps:])).latest()
-        t_win = np.array(times)
-        summ = build(SummaryInputs(
-            time_h=t_win, xmeas=np.array(ys), alarms=a_state, setpoints=sp, saturated=diag.saturated,
-            overrides=dict(zip(OVERRIDES, (diag.pressure_override_active, diag.recycle_override_active,
-                                           diag.feed_saturation_active), strict=True)), protections=active,
-            residuals={f.name: (f.z, f.unit) for f in flags},
-            recent_actions=tuple(r for r in (t.recent(now, y) for t in taken) if r is not None),
-            held_projection=held, nominal=_nominal(snaps[0], t_win, settings.shadow_step_s), operating_target=operating_target,
-            plan_check=plan, instrument_health=source.instrument_health()))
-        reasons: tuple[Reason, ...] = ()
-        entry: InvocationEntry = {
-            "time_h": round(now, 6), "trigger": trigger.value, "summary": summ.document,
-            "summary_tokens": summ.tokens, "summary_dropped_tiers": list(summ.dropped_tiers),
-            "shadow": context.as_dict(), "attempts": []}
-        reply: Reply | None = None
-        for _attempt in range(2):  # the proposal and one revision
-            reply = yield Request(summ, now, shadow, reasons, reply, batch)
-            record: AttemptEntry = {"proposal": reply.text}
-            proposal = None
-            if reply.fault is not None:  # the supervisor could not decide: hold, and say why
-                faults += 1
-                record.update(accepted=False, held=True, reasons=[reply.fault.as_dict()])
-                verdict_ok = False
-            else:
-                parsed = parse_proposal(reply.text)
-                if isinstance(parsed, tuple):
-                    verdict_ok, reasons = False, parsed
-                else:
-                    proposal = parsed
-                    verdict, v_state = validate(parsed, settings, v_state, now, sp, active, shadow, reversion)
-                    verdict_ok, reasons = verdict.accepted, verdict.reasons
-                record.update(accepted=verdict_ok, reasons=[r.as_dict() for r in reasons])
-            if reply.transcript is not None:
-                transcripts.append(reply.transcript)
-                record["transcript"] = reply.transcript.as_dict()
-            entry["attempts"].append(record)
-            on_attempt(record)
-            if reply.fault is not None:
-                break
-            if proposal is not None:
-                diagnoses.append(proposal.diagnosis)
-            if verdict_ok:
-                if proposal.action.kind != "none":
-                    accepted += 1
-                    pending = (effective_at(policy, now), proposal.action)
-                    if not isinstance(proposal.action, ShutdownAction):
-                        path = _action_path(start, controller, sim.setpoints, proposal.action, policy.latency_h,
-                                            settings.horizon_h, w_now, settings.shadow_step_s, context.faults,
-                                            context.commitments if trajectory else ())
-                        moved_from = (sp[proposal.action.setpoint] if isinstance(proposal.action, SetpointAction)
-                                      else None)
-                        taken.append(_Taken(now, proposal.action.model_dump(mode="json"), *path, moved_from,
-                                            is_reversion(proposal.action, reversion)))
-                break
-            rejected += 1
-        log.append(entry)
-    return LoopRun(ScanRecord.concat(parts), tuple(log), tuple(diagnoses), accepted, rejected, shutdown, faults,
-                   tuple(transcripts))
+        call = _summary(st, sim, source, settings, *invoked, monitor, residual_steps, operating_target)
+        yield from _proposal(st, sim, call, settings, policy, on_attempt)
+    return LoopRun(ScanRecord.concat(st.parts), tuple(st.log), tuple(st.diagnoses), st.accepted, st.rejected,
+                   st.shutdown, st.faults, tuple(st.transcripts))
