@@ -11,7 +11,7 @@ each (scenario, seed):
 
 Why 2 and 1 mol%: the product analyzer's noise is 0.5 mol% per sample (xns(40)), and a
 well-regulated grade wanders about +-0.9 mol% in hourly means (reference, base case,
-docs/regulatory_runs.md); an 8-h mean within 1 mol% is tracking, a 2-mol% offset is a
+docs/results/regulatory_runs.md); an 8-h mean within 1 mol% is tracking, a 2-mol% offset is a
 grade no longer on target by four analyzer standard deviations.
 
 The second suite's scenarios carry an endpoint (``scenarios.model.Endpoint``) and two

@@ -1,4 +1,4 @@
-"""Regenerate docs/regulatory_runs.md (and docs/ricker_comparison.png if matplotlib is
+"""Regenerate docs/results/regulatory_runs.md (and docs/results/ricker_comparison.png if matplotlib is
 installed): base-case spread, Ricker comparison, reference and baseline IDV sweeps.
 
     python docs/scripts/regulatory_report.py [path/to/shared/reference/ricker1996]
@@ -18,6 +18,7 @@ from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator
 from tep_casadi.regulatory.controller import BASELINE, REFERENCE
 
 DOCS = Path(__file__).resolve().parents[1]
+RESULTS = DOCS / "results"
 DEFAULT_RUNS = DOCS.parents[1] / "shared" / "reference" / "ricker1996"
 
 
@@ -79,7 +80,7 @@ def main() -> None:
             axes[-1].set_xlabel("time (h)")
             axes[0].legend(fontsize=6, ncol=4)
             fig.tight_layout()
-            fig.savefig(DOCS / "ricker_comparison.png", dpi=110)
+            fig.savefig(RESULTS / "ricker_comparison.png", dpi=110)
             out += ["![hourly means](ricker_comparison.png)", ""]
         except ImportError:
             out += ["(matplotlib not installed: no plot)", ""]
@@ -95,7 +96,7 @@ def main() -> None:
         sim, rec = run(BASELINE, idv, 48.0)
         t = "-" if sim.state.trip_step is None else f"{sim.state.trip_step * STEP_H:.3f}"
         out.append(f"| {idv} | {sim.state.trip.reason or 'none'} | {t} | {rec.y[:, 6].max():.0f} |")
-    (DOCS / "regulatory_runs.md").write_text("\n".join(out) + "\n")
+    (RESULTS / "regulatory_runs.md").write_text("\n".join(out) + "\n")
 
 
 if __name__ == "__main__":
