@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
-from asm.interface import Diagnosis
+from asm.interface import Diagnosis, parse_proposal
 from asm.invocation import InvocationPolicy
 from asm.loop import AttemptEntry, EstimatedStart, IsolatingStart, LoopRun, LoopSession, ShadowSource
 from asm.protocol import Reply, Request, ShadowStart, Supervisor
@@ -110,11 +111,14 @@ class EpisodeResult(BaseModel):
     restored: bool | None = None  # production index back within its band at the end
     final_production_index: float | None = None  # mean over the last hour
     lost_production_m3: float | None = None  # product short of the commanded rate, a trip's remainder included
+    # an episode the operator's estimator failed in: what it raised; the episode ended there
+    # and is not a success. Written only when set, so every other line is what it always was
+    estimator_failure: str | None = None
 
     @model_serializer(mode="wrap")
     def _drop_unset_later_fields(self, handler):
         doc = handler(self)
-        for key in LATER_RESULT_FIELDS:
+        for key in LATER_RESULT_FIELDS + ("estimator_failure",):
             if doc.get(key) is None:
                 doc.pop(key, None)
         return doc
@@ -233,6 +237,59 @@ class TrueStart:
         return ()
 
 
+class EstimatorFailure(Exception):
+    """The operator's estimator (the episode's shadow source) raised: the episode ends there."""
+
+
+class Guarded:
+    """A shadow source passed through, every call of it guarded: whatever the estimator
+    raises (OSQP's projection refusing a reading far outside its model, a singular
+    update) becomes ``EstimatorFailure``, which ends the episode as its recorded failure
+    instead of ending the campaign. It keeps the scans it observed, the episode's record
+    up to the failure. The numbers are the inner source's, untouched."""
+
+    def __init__(self, inner: ShadowSource) -> None:
+        self.inner = inner
+        self.observed: list[ScanRecord] = []
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
+
+    @staticmethod
+    def _call(fn, *args):
+        try:
+            return fn(*args)
+        except Exception as exc:
+            what = (str(exc).splitlines() or [""])[0][:200]
+            raise EstimatorFailure(f"{type(exc).__name__}: {what}" if what else type(exc).__name__) from exc
+
+    def observe(self, rec: ScanRecord) -> None:
+        self.observed.append(rec)
+        self._call(self.inner.observe, rec)
+
+    def snapshot(self) -> Callable[[], PlantState]:
+        start = self._call(self.inner.snapshot)
+        return lambda: self._call(start)
+
+    def held_disturbances(self):
+        return self._call(self.inner.held_disturbances)
+
+    def held_faults(self) -> HeldFaults:
+        return self._call(self.inner.held_faults)
+
+    def instrument_health(self) -> tuple:
+        return self._call(self.inner.instrument_health)
+
+
+@dataclass(frozen=True)
+class Failure:
+    """How an episode the estimator failed in ended: what it raised, where, and the
+    invocations the supervisor had been asked by then."""
+
+    what: str
+    invocations: int
+
+
 def _source(start: ShadowStart, sim: ClosedLoopSimulator, bias_tags: tuple[str, ...] = ()) -> ShadowSource:
     if start is ShadowStart.FDI:
         return IsolatingStart(sim)
@@ -259,11 +316,14 @@ def supervisor_for(config: Config, scenario: Scenario, seed: int, model: ModelOp
 
 
 def _result(scenario: Scenario, seed: int, config: Config, sim: ClosedLoopSimulator, rec: ScanRecord,
-            horizon_h: float, t0: float, run: LoopRun | None = None) -> EpisodeResult:
+            horizon_h: float, t0: float, run: LoopRun | None = None, failure: "Failure | None" = None) -> EpisodeResult:
     """The one result builder: endpoints from the true record, and for a supervised run
-    the scoring of its diagnoses against the scenario's ground truth."""
+    the scoring of its diagnoses against the scenario's ground truth. ``failure``: the
+    estimator failed and the episode ended at the end of ``rec`` (the plant may have run
+    on past it within its last stretch; that part is not the episode's)."""
     state = sim.state
-    trip = state.trip_step is not None
+    end_step = int(rec.steps[-1]) if failure is not None and rec.steps.size else None
+    trip = state.trip_step is not None and (end_step is None or state.trip_step <= end_step)
     shutdown = run is not None and run.shutdown_ordered
     scoring = {}
     if run is not None:
@@ -271,19 +331,21 @@ def _result(scenario: Scenario, seed: int, config: Config, sim: ClosedLoopSimula
         final = run.diagnoses[-1] if run.diagnoses else Diagnosis.NONE
         usage = model_usage(run.transcripts)
         scoring = dict(
-            invocations=len(run.log), accepted_actions=run.accepted_actions, rejected_actions=run.rejected_actions,
+            invocations=len(run.log) if failure is None else failure.invocations, accepted_actions=run.accepted_actions, rejected_actions=run.rejected_actions,
             final_diagnosis=final.value, final_diagnosis_correct=final in truth_tags,
             any_diagnosis_correct=(any(d in truth_tags for d in run.diagnoses)
                                    or (not run.diagnoses and final in truth_tags)),
             supervisor_faults=run.supervisor_faults, **({} if usage is None else usage.as_fields()))
-    later = {} if scenario.endpoint is None else production_endpoints(scenario, rec, horizon_h,
-                                                                       not trip and not shutdown)
+    ok = not trip and not shutdown and failure is None
+    later = {} if scenario.endpoint is None else production_endpoints(scenario, rec, horizon_h, ok)
+    hours = state.time_h if end_step is None else end_step * STEP_H
     return EpisodeResult(
         scenario=scenario.id, scenario_class=scenario.scenario_class.value, seed=seed, config=config.label,
-        success=not trip and not shutdown, trip=trip, trip_reason=state.trip.reason,
+        success=ok, trip=trip, trip_reason=state.trip.reason if failure is None or trip else None,
         time_to_trip_h=round(state.trip_step * STEP_H, 6) if trip else None, shutdown_ordered=shutdown,
-        hours_simulated=round(state.time_h, 6), wall_s=round(time.perf_counter() - t0, 4),
+        hours_simulated=round(hours, 6), wall_s=round(time.perf_counter() - t0, 4),
         **scoring, **endpoints(scenario, rec, horizon_h), **later,
+        **({} if failure is None else {"estimator_failure": failure.what}),
     )
 
 
@@ -349,28 +411,82 @@ class EpisodeSession:
         source = _source(start or config.shadow_start, self.sim, config.bias_tags)
         if watch is not None:
             source = watch(source, self.sim)
+        self._source = Guarded(source)  # outermost: a watch's own estimators are guarded too
         self._t0 = time.perf_counter()
-        self.loop = LoopSession(self.sim, scenario.setpoints, settings or ValidatorSettings(mode=config.validator),
-                                policy, source, int(round(horizon_h / SCAN_H)), config.operating_target)
+        self.failure: Failure | None = None
+        self._answered: list[tuple[Reply, AttemptEntry]] = []
+        self._invocations = 0
+        self.loop: LoopSession | None = None
+        try:
+            self.loop = LoopSession(self.sim, scenario.setpoints, settings or ValidatorSettings(mode=config.validator),
+                                    policy, self._source, int(round(horizon_h / SCAN_H)), config.operating_target)
+        except EstimatorFailure as exc:
+            self._failed(exc)
+        self._count()
 
     @property
     def request(self) -> Request | None:
-        return self.loop.request
+        return None if self.failure is not None else self.loop.request
 
     def answer(self, reply: Reply) -> AttemptEntry:
-        return self.loop.answer(reply)
+        if self.request is None:
+            raise RuntimeError("the episode has ended: there is no request to answer")
+        try:
+            entry = self.loop.answer(reply)
+        except EstimatorFailure as exc:
+            self._failed(exc)
+            # the loop stopped inside this answer: its verdict is lost with it, so the
+            # proposal is answered by the failure itself
+            return {"proposal": reply.text, "accepted": False,
+                    "reasons": [{"code": "estimator_failure", "field": "episode", "detail": self.failure.what}]}
+        self._answered.append((reply, entry))
+        self._count()
+        return entry
+
+    def _count(self) -> None:
+        req = self.request
+        if req is not None and req.previous is None:
+            self._invocations += 1
+
+    def _failed(self, exc: EstimatorFailure) -> None:
+        rec = self._source.observed
+        at = rec[-1].steps[-1] * STEP_H if rec and rec[-1].steps.size else self.sim.time_h
+        self.failure = Failure(f"{exc} at {at:.3f} h", self._invocations)
+
+    def _failed_run(self) -> LoopRun:
+        """What the loop's own record would have held, from the answers it gave before
+        the estimator failed: the scans observed, the counts; no invocation log (the
+        loop keeps it to itself until it ends)."""
+        diagnoses, transcripts = [], []
+        accepted = rejected = faults = 0
+        for reply, entry in self._answered:
+            if reply.transcript is not None:
+                transcripts.append(reply.transcript)
+            if entry.get("held"):
+                faults += 1
+                continue
+            parsed = parse_proposal(reply.text)
+            if not isinstance(parsed, tuple):
+                diagnoses.append(parsed.diagnosis)
+            if not entry.get("accepted"):
+                rejected += 1
+            elif not isinstance(parsed, tuple) and parsed.action.kind != "none":
+                accepted += 1
+        return LoopRun(ScanRecord.concat(self._source.observed), (), tuple(diagnoses), accepted, rejected, False,
+                       faults, tuple(transcripts))
 
     def finish(self, log_path: Path | None = None,
                trajectory_path: Path | None = None) -> tuple[EpisodeResult, LoopRun]:
         """The episode's result and the loop's record (the episode must have ended);
-        optionally its trajectory and invocation log, written atomically."""
-        run = self.loop.run
+        optionally its trajectory and invocation log, written atomically. An episode the
+        estimator failed in ends where it failed, its result saying so."""
+        run = self.loop.run if self.failure is None else self._failed_run()
         if trajectory_path is not None:
             save_trajectory(trajectory_path, run.record)
         if log_path is not None:
             atomic_write(log_path, invocation_log(run))
         return _result(self.scenario, self.seed, self.config, self.sim, run.record, self.horizon_h, self._t0,
-                       run), run
+                       run, self.failure), run
 
 
 def invocation_log(run: LoopRun) -> str:

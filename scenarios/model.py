@@ -84,6 +84,16 @@ class FaultSpec(_Frozen):
         if self.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT) and self.magnitude == 0.0:
             raise ValueError(f"{self.kind.value} on {self.tag!r} needs a non-zero magnitude")
         self.fault()  # the layer's own checks: the tag's group, clearing after onset
+        # A transmitter reads within its instrument range: a bias beyond one span (a drift
+        # beyond one span an hour) is no instrument's fault, and a reading that far off
+        # breaks the estimator's projection instead of misleading the layer. The span is
+        # the tag table's; valves are 0-100 %.
+        span = (tags.XMV if self.kind.on_valve else tags.XMEAS)[self.tag].span
+        if abs(self.magnitude) > span:
+            unit = (tags.XMV if self.kind.on_valve else tags.XMEAS)[self.tag].unit
+            per = " per hour" if self.kind is FaultKind.SENSOR_DRIFT else ""
+            raise ValueError(f"{self.kind.value} on {self.tag}: magnitude {self.magnitude:g} {unit}{per} is beyond "
+                             f"the tag's instrument span of {span:g} {unit}{per}")
         return self
 
     def fault(self) -> Fault:
@@ -197,9 +207,11 @@ def load_suite(path: Path) -> Suite:
     """The suite in ``path``, or a CampaignError naming the file and the first problem."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
         raise CampaignError(f"suite {path}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise CampaignError(f"suite {path}: not UTF-8 text (byte {exc.start}); a suite is a JSON file") from None
     try:
         return Suite.model_validate_json(text)
     except ValidationError as exc:
