@@ -259,6 +259,7 @@ def run_campaign(cfg: Config | str, out: Path, suite_path: Path = BENCHMARK, wor
         model = None
     if workers < 1:
         raise CampaignError(f"--workers must be at least 1, not {workers}")
+    check_workers(workers)
     if scheduler is not None and executor is not None:
         raise CampaignError("give a scheduler or an executor, not both")
     n_local = None if scheduler is None else _local_workers(scheduler)
@@ -280,7 +281,7 @@ def run_campaign(cfg: Config | str, out: Path, suite_path: Path = BENCHMARK, wor
         if scheduler is not None:  # connected (or started) before --out is created: a bad address writes nothing
             executor, lost = stack.enter_context(dask_executor(scheduler, n_local))
         created = not out.exists()
-        out.mkdir(parents=True, exist_ok=True)
+        make_out(out)
         try:
             with DirectoryLock(out, "campaign") as lock:
                 if lock.took_over:
@@ -292,7 +293,30 @@ def run_campaign(cfg: Config | str, out: Path, suite_path: Path = BENCHMARK, wor
             raise
 
 
-CONNECT_TIMEOUT_S = 10  # how long a --scheduler address has to answer
+WORKERS_PER_CPU = 4  # a pool of more processes than this per core only thrashes: episodes are CPU-bound
+
+
+def max_workers() -> int:
+    """The most worker processes a command's pool may have on this machine."""
+    return WORKERS_PER_CPU * (os.cpu_count() or 1)
+
+
+def check_workers(workers: int, flag: str = "--workers") -> None:
+    """Refuse a pool larger than the machine can run (each worker is a whole process)."""
+    if workers > max_workers():
+        raise CampaignError(f"argument {flag}: {workers} worker processes; at most {max_workers()} here "
+                            f"({WORKERS_PER_CPU} per core, {os.cpu_count() or 1} cores)")
+
+
+def make_out(out: Path, flag: str = "--out") -> None:
+    """Create an output directory (and its parents), or one line saying why it cannot be."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CampaignError(f"argument {flag}: cannot create {out}: {exc.strerror or exc}") from None
+
+
+CONNECT_TIMEOUT_S = 10  # how long a --scheduler address has to answer, its handshake included
 LOCAL = "local:"
 
 
@@ -338,6 +362,7 @@ def dask_executor(scheduler: str, n_local: int | None = None
             client = stack.enter_context(Client(cluster))
         else:
             try:
+                _handshake(scheduler)
                 client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
             except OSError:  # refused, unresolvable or timed out: dask's message says only the last
                 raise CampaignError(f"--scheduler {scheduler}: no dask scheduler answered there within "
@@ -351,6 +376,26 @@ def dask_executor(scheduler: str, n_local: int | None = None
         stack.callback(executor.shutdown, wait=False)  # cancels what is queued (a running task runs to its end)
         # a lost scheduler cancels the client's futures (CancelledError) or closes its comm
         yield executor, ClusterLoss(killed=(KilledWorker,), disconnected=(CommClosedError, CancelledError))
+
+
+def _handshake(scheduler: str) -> None:
+    """Connect to ``scheduler`` and take its handshake within CONNECT_TIMEOUT_S, then hang
+    up. dask's own ``connect`` bounds the TCP connection by its timeout but then waits for
+    the peer's handshake without one, so a listener that accepts and never answers held a
+    campaign for as long as it stayed up; the Client's later steps are bounded. A
+    timeout is an OSError (TimeoutError), as dask's own connect failure is."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def once() -> None:
+        comm = await asyncio.wait_for(connect(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s"), CONNECT_TIMEOUT_S)
+        await comm.close()
+
+    try:
+        asyncio.run(once())
+    except asyncio.TimeoutError:  # an OSError itself only from Python 3.11 on
+        raise TimeoutError(f"no handshake from {scheduler} within {CONNECT_TIMEOUT_S} s") from None
 
 
 def _close_quietly(client) -> None:

@@ -22,7 +22,7 @@ from tep_casadi.regulatory.closed_loop import SCAN_H
 from tep_casadi.simulator import MAX_RUN_H
 from estimation.whatif import SHADOW_STEP_S
 
-from scenarios.campaign import BENCHMARK, BENCHMARK_V2, run_campaign
+from scenarios.campaign import BENCHMARK, BENCHMARK_V2, check_workers, run_campaign
 
 MAX_WHATIF_H = 48.0  # the longest what-if or validator horizon: an episode
 RECHECK_FLOORS = "25,50,100"  # study validator's floors, kPa
@@ -32,7 +32,7 @@ CAMPAIGN_WORKERS = 2  # campaign's process pool without --workers
 
 from scenarios.configs import BASELINE_CONFIG, BIAS_TAGS, BUILT_IN, REFERENCE_CONFIG, ModelOptions, Supervision, config
 from scenarios.episode import simulator_for
-from scenarios.model import CampaignError, load_suite
+from scenarios.model import MAX_SEED, CampaignError, load_suite
 
 
 def _fdi_settings(args: argparse.Namespace):
@@ -58,14 +58,19 @@ def _cmd_detection(args: argparse.Namespace) -> int:
     workers = STUDY_WORKERS if args.workers is None else args.workers
     if workers < 1:
         raise plant_cli.BadInput(f"argument --workers: must be at least 1, not {workers}")
+    check_workers(workers)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
+    # the suite is read before --out is made: a suite refused leaves nothing behind
+    suite = None if args.matrix or args.fault_free else load_suite(Path(args.suite))
+    if suite is not None and not any(s.faults for s in suite.scenarios):
+        raise plant_cli.BadInput(f"--suite {args.suite}: no scenario has an I/O fault to detect")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise plant_cli.BadInput(f"argument --out: cannot create {out}: {exc.strerror}") from None
-    if args.matrix or args.fault_free:
+    if suite is None:
         if args.matrix:
             rows = isolation.matrix(out, workers, settings=settings)
             print(Path(out, "isolation_matrix.md").read_text(), end="")
@@ -75,9 +80,6 @@ def _cmd_detection(args: argparse.Namespace) -> int:
             print(Path(out, "fault_free.md").read_text(), end="")
             print(f"{len(rows)} fault-free runs", file=sys.stderr)
         return 0
-    suite = load_suite(Path(args.suite))
-    if not any(s.faults for s in suite.scenarios):
-        raise plant_cli.BadInput(f"--suite {args.suite}: no scenario has an I/O fault to detect")
     rows = detection_study(suite, out, settings=settings, workers=workers)
     print(Path(out, "detection.md").read_text(), end="")
     print(f"{len(rows)} episodes", file=sys.stderr)
@@ -87,6 +89,7 @@ def _cmd_detection(args: argparse.Namespace) -> int:
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from scenarios.calibrate import calibrate, table
 
+    check_workers(args.workers)
     t0 = time.perf_counter()
     verdicts = calibrate(Path(args.suite), workers=args.workers,
                          oracle_campaign=None if args.oracle_campaign is None else Path(args.oracle_campaign))
@@ -144,7 +147,7 @@ def _cmd_whatif(args: argparse.Namespace) -> int:
 def _cmd_mcp(args: argparse.Namespace) -> int:
     """Serve one supervised episode over stdio to an MCP client (scenarios/mcp_server.py);
     everything is checked before the server starts, so a refusal is one line on stderr."""
-    from scenarios.mcp_server import check_out, serve
+    from scenarios.mcp_server import serve
 
     paths = [Path(args.suite)] if args.suite else [BENCHMARK, BENCHMARK_V2]
     found = None
@@ -169,9 +172,10 @@ def _cmd_mcp(args: argparse.Namespace) -> int:
     horizon_h = suite.horizon_h if args.horizon_h is None else args.horizon_h
     if not 0 < horizon_h <= suite.horizon_h:
         raise plant_cli.BadInput(f"argument --horizon-h: {horizon_h:g} h must be in (0, {suite.horizon_h:g}]")
-    out = None if args.out is None else Path(args.out)
-    check_out(out)
-    serve(scenario, args.seed, cfg, horizon_h, out)
+    if not 1 <= args.seed <= MAX_SEED:  # as a suite's seeds: the kernel's generators run modulo 2^32
+        raise plant_cli.BadInput(f"argument --seed: {args.seed} must be in 1..{MAX_SEED}")
+    # --out is made, locked and checked empty inside serve, before the server starts
+    serve(scenario, args.seed, cfg, horizon_h, None if args.out is None else Path(args.out))
     return 0
 
 
@@ -187,6 +191,7 @@ def run_whatif(args: argparse.Namespace) -> dict:
     """The prediction under the action and under holding, and the true plant's answer."""
     from estimation.ekf import PlantEKF, filter_record
     from estimation.whatif import roll_out, roll_out_batch, shadow_stride, state_from_estimate
+    from scenarios.mcp_server import setpoint_outside_range
     from tep_casadi.disturbances import STEP_H
     from tep_casadi.regulatory.actions import parse_action
     from tep_casadi.regulatory.closed_loop import STEPS_PER_SCAN
@@ -199,6 +204,9 @@ def run_whatif(args: argparse.Namespace) -> dict:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first.get("loc", ())) or "action"
         raise plant_cli.BadInput(f"argument --action: not an action of the interface ({where}: {first['msg']})") from None
+    outside = setpoint_outside_range(action)
+    if outside is not None:
+        raise plant_cli.BadInput(f"argument --action: {outside}")
     seed = int(plant_cli.parse_seed(args.seed))
     if not (math.isfinite(args.at) and 0 < args.at < suite.horizon_h):
         raise plant_cli.BadInput(f"argument --at: {args.at:g} h must be inside the scenario's 0-{suite.horizon_h:g} h horizon")
@@ -232,6 +240,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         raise plant_cli.BadInput(f"argument --replicates: {args.replicates} must be at least 1")
     if args.workers < 1:
         raise plant_cli.BadInput(f"argument --workers: {args.workers} must be at least 1")
+    check_workers(args.workers)
     report = build_report([Path(d) for d in args.dirs], Path(args.out), replicates=args.replicates,
                           workers=args.workers, cache=not args.no_cache)
     f = report.figures
@@ -265,6 +274,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
                                  f"{STUDY_WORKERS} processes)")
     horizons = _study_horizons(args.horizons)
     floors = _numbers(args.floors or RECHECK_FLOORS, "--floors", positive=False)
+    _temperature_floor(args.temperature_floor)
     out = Path(args.out) if args.out else Path(args.campaign) / "validator_study"
     if out.exists() and not out.is_dir():
         raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
@@ -274,6 +284,12 @@ def _cmd_study(args: argparse.Namespace) -> int:
     print(study_markdown(result), end="")
     print(f"written to {out}")
     return 0 if result.consistent else 1
+
+
+def _temperature_floor(floor: float | None) -> None:
+    """A temperature margin floor is a finite number of degC, not below zero."""
+    if floor is not None and not (math.isfinite(floor) and floor >= 0):
+        raise plant_cli.BadInput(f"argument --temperature-floor: {floor:g} is not a floor >= 0 degC")
 
 
 def _study_horizons(text: str) -> list[float]:
@@ -298,6 +314,7 @@ def _cmd_counterfactual(args: argparse.Namespace) -> int:
     workers = STUDY_WORKERS if args.workers is None else args.workers
     if workers < 1:
         raise plant_cli.BadInput(f"argument --workers: {workers} is not a positive count")
+    check_workers(workers)
     out = Path(args.out) if args.out else Path(args.campaign) / "validator_counterfactual"
     if out.exists() and not out.is_dir():
         raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
@@ -322,15 +339,14 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
         raise plant_cli.BadInput(f"argument --stress: {args.stress} is not a positive number of proposals")
     if args.workers < 1:
         raise plant_cli.BadInput(f"argument --workers: {args.workers} is not a positive count")
+    check_workers(args.workers)
     horizons = _numbers(args.horizons, "--horizons", positive=True)
     bad = [h for h in horizons if h < SCAN_H or h > MAX_WHATIF_H]
     if bad:
         raise plant_cli.BadInput(f"argument --horizons: {bad[0]:g} h is outside one 36-s scan ({SCAN_H:g} h) to "
                                  f"{MAX_WHATIF_H:g} h")
     floors = _numbers(args.floors, "--floors", positive=False)
-    if args.temperature_floor is not None and not (math.isfinite(args.temperature_floor)
-                                                   and args.temperature_floor >= 0):
-        raise plant_cli.BadInput(f"argument --temperature-floor: {args.temperature_floor:g} is not a floor >= 0 degC")
+    _temperature_floor(args.temperature_floor)
     if args.out:
         out = Path(args.out)
     elif args.campaign is not None:
@@ -409,6 +425,7 @@ def _cmd_quickstart(args: argparse.Namespace) -> int:
     from scenarios.compare import compare
     from scenarios.report.build import build_report
 
+    check_workers(args.workers)  # before the first campaign says it starts
     out = Path(args.out)
     dirs = [out / c.label for c in (BASELINE_CONFIG, REFERENCE_CONFIG)]
     for d in dirs:

@@ -22,7 +22,11 @@ earlier leaves nothing behind.
 from __future__ import annotations
 
 import json
+import os
+import signal
+import sys
 import threading
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -33,10 +37,12 @@ from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError, WithJs
 from asm.interface import ACTION_BUDGET, WHAT_IF_CALLS, Diagnosis
 from asm.prompt import part_a, part_b_document, part_b_text
 from asm.protocol import Reply, ShadowStart
-from tep_casadi.files import atomic_write
-from tep_casadi.regulatory.actions import Action
+from tep_casadi import tags
+from tep_casadi.files import DirectoryLock, Locked, atomic_write
+from tep_casadi.regulatory.actions import Action, SetpointAction
 
 from scenarios.campaign import _package_version as package_version
+from scenarios.campaign import make_out
 from scenarios.configs import Config
 from scenarios.episode import EpisodeResult, EpisodeSession, invocation_log
 from scenarios.model import CampaignError, Scenario
@@ -133,6 +139,18 @@ class StatusOut(BaseModel):
     hours_simulated: float | None = None
 
 
+def setpoint_outside_range(action: object) -> str | None:
+    """Why a set-point action's value is outside its validated range (the validator's
+    ``out_of_range``), or None. The shadow refuses such a value outright, so a what-if of
+    it is answered here, before it runs."""
+    if not isinstance(action, SetpointAction):
+        return None
+    t = tags.SETPOINTS[action.setpoint]
+    if t.range_low <= action.value <= t.range_high:
+        return None
+    return f"{action.setpoint} {action.value:g} outside [{t.range_low:g}, {t.range_high:g}] {t.unit}"
+
+
 class EpisodeEnded(Exception):
     """A tool that needs an invocation was called after the episode ended."""
 
@@ -154,8 +172,11 @@ class SupervisoryTask:
         self._what_if_used = 0
         self._accepted = 0
         self.result: EpisodeResult | None = None
-        if self._session.request is None:
-            self._finish()
+        if self._session.request is None:  # refused before anything is written: there is nothing to serve
+            t = self._session.finish()[0].hours_simulated
+            raise CampaignError(f"argument --horizon-h: {horizon_h:g} h: the episode ends at {t:g} h, before the "
+                                "supervisor's first call (an alarm, or the periodic check every "
+                                f"{self._session.policy.periodic_h:g} h); nothing to supervise")
 
     # --- tools -------------------------------------------------------------------------
     def summary(self) -> SummaryOut:
@@ -174,16 +195,20 @@ class SupervisoryTask:
             if self._what_if_used >= WHAT_IF_CALLS:
                 return WhatIfOut(error="tool_budget_exhausted", detail=f"{WHAT_IF_CALLS} what-if calls per invocation "
                                  "are spent; propose now", what_if_left=0)
-            self._what_if_used += 1  # counted as a model's tool call is, a malformed one included
-            left = WHAT_IF_CALLS - self._what_if_used
             try:
                 parsed = None if action is None else _ACTION.validate_python(action)
             except ValidationError as exc:
+                self._what_if_used += 1  # counted as a model's tool call is, a malformed one included
                 err = exc.errors()[0]
                 where = ".".join(str(p) for p in err.get("loc", ())) or "action"
                 return WhatIfOut(error="not_in_interface", detail=f"{where}: {err.get('msg', 'invalid')}"[:200],
-                                 what_if_left=left)
-            return WhatIfOut(outcome=json.loads(json.dumps(req.what_if(parsed).as_dict())), what_if_left=left)
+                                 what_if_left=WHAT_IF_CALLS - self._what_if_used)
+            outside = setpoint_outside_range(parsed)
+            if outside is not None:  # the validator's static check, before any shadow runs: no call spent
+                return WhatIfOut(error="out_of_range", detail=outside, what_if_left=WHAT_IF_CALLS - self._what_if_used)
+            self._what_if_used += 1
+            return WhatIfOut(outcome=json.loads(json.dumps(req.what_if(parsed).as_dict())),
+                             what_if_left=WHAT_IF_CALLS - self._what_if_used)
 
     def propose(self, action: Any, diagnosis: Any) -> ProposeOut:
         with self._lock:
@@ -229,7 +254,7 @@ class SupervisoryTask:
         result, run = self._session.finish()
         self.result = result
         if self._out is not None:
-            self._out.mkdir(parents=True, exist_ok=True)
+            make_out(self._out)  # made and locked at the start already (``claimed``); again for a task built alone
             atomic_write(self._out / EPISODE_LOG, invocation_log(run))
             atomic_write(self._out / SUPERVISOR_RECORD, self.client.model_dump_json(indent=1))
             atomic_write(self._out / EPISODE_LINE, result.to_json() + "\n")  # last: its presence means done
@@ -241,8 +266,74 @@ def check_out(out: Path | None) -> None:
         return
     if out.exists() and not out.is_dir():
         raise CampaignError(f"--out {out} exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()):
+    if out.is_dir() and any(p.name != DirectoryLock.NAME for p in out.iterdir()):
         raise CampaignError(f"--out {out} is not empty; choose a new directory")
+
+
+class Claim:
+    """An output directory held for one server's whole life: made, locked (the campaign's
+    ``DirectoryLock``: a second server, or a campaign, on it is refused naming the
+    holder) and found empty. ``release`` gives it up, removing the directory again if
+    this server made it and wrote nothing into it."""
+
+    def __init__(self, out: Path) -> None:
+        check_out(out)
+        self.out = out
+        self.created = not out.exists()
+        make_out(out)
+        self._lock = DirectoryLock(out, "mcp server")
+        try:
+            self._lock.__enter__()
+        except Locked:
+            self._remove_if_empty()
+            raise
+        try:
+            check_out(out)  # again under the lock: nothing but the lock in it, and no other writer now
+        except CampaignError:
+            self.release()
+            raise
+
+    def _remove_if_empty(self) -> None:
+        if self.created:
+            try:
+                self.out.rmdir()  # only if empty
+            except OSError:
+                pass
+
+    def release(self) -> None:
+        self._lock.__exit__(None, None, None)
+        self._remove_if_empty()
+
+
+@contextmanager
+def claimed(out: Path | None):
+    """``Claim`` of ``out`` for the body (nothing without an --out)."""
+    claim = None if out is None else Claim(out)
+    try:
+        yield claim
+    finally:
+        if claim is not None:
+            claim.release()
+
+
+def _end_on_signals(claim: Claim | None) -> None:
+    """End the server at once on SIGINT or SIGTERM, with one line. The stdio transport
+    reads stdin on a worker thread that no exception reaches: a KeyboardInterrupt left
+    the process waiting, not answering, until its client closed stdin. The episode's
+    files are written whole or not at all (the episodes.jsonl line last), so exiting
+    here loses nothing finished; the lock is released first."""
+
+    def handler(signum: int, frame) -> None:
+        if claim is not None:
+            claim.release()
+        name = signal.Signals(signum).name
+        done = "" if claim is None or not (claim.out / EPISODE_LINE).exists() else "; its episode was written"
+        sys.stderr.write(f"tep-asm mcp: interrupted ({name}), the server stopped{done}\n")
+        sys.stderr.flush()
+        os._exit(128 + signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
 
 
 def build_server(task: SupervisoryTask) -> MCPServer:
@@ -297,8 +388,11 @@ def build_server(task: SupervisoryTask) -> MCPServer:
 
 
 def serve(scenario: Scenario, seed: int, config: Config, horizon_h: float, out: Path | None) -> SupervisoryTask:
-    """Serve one episode over stdio until the client leaves."""
-    check_out(out)
-    task = SupervisoryTask(scenario, seed, config, horizon_h, out)
-    build_server(task).run("stdio")
-    return task
+    """Serve one episode over stdio until the client leaves. ``out`` is made, locked and
+    found empty, and the episode run to its first supervisor call, before the server
+    starts: a refusal is one line, the protocol's stdout untouched."""
+    with claimed(out) as claim:
+        task = SupervisoryTask(scenario, seed, config, horizon_h, out)
+        _end_on_signals(claim)
+        build_server(task).run("stdio")
+        return task
