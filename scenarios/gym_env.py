@@ -531,6 +531,9 @@ class SupervisoryEnv(gymnasium.Env):
         if not 0.0 < self.horizon_h <= MAX_HORIZON_H:
             raise ValueError(f"horizon_h {self.horizon_h:g} outside (0, {MAX_HORIZON_H:g}] h")
         self._first_seed = self._check_seed(self.suite.seeds[0] if seed is None else seed)
+        if not isinstance(reward_weights, RewardWeights):  # a dict's keys would be read only at the first step
+            raise ValueError(f"reward_weights {reward_weights!r}: give a RewardWeights (e.g. "
+                             "RewardWeights(margin=1.0)), not a " + type(reward_weights).__name__)
         self.weights = reward_weights
         self.policy = InvocationPolicy()
         self.observation_space = observation_space()
@@ -556,11 +559,15 @@ class SupervisoryEnv(gymnasium.Env):
         return int(seed)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"reset options {options!r}: options is a dict (the only key is 'scenario'), not a "
+                             + type(options).__name__)
         unknown = sorted(set(options or {}) - {"scenario"})
         if unknown:
             raise ValueError(f"reset options {unknown}: the only option is 'scenario'")
         if seed is not None:
-            self._check_seed(seed)
+            # a numpy integer as the constructor takes it; Gymnasium's own seeding wants an int
+            seed = self._check_seed(seed)
         scenario = self._pick(options["scenario"]) if options and "scenario" in options else self._scenario
         super().reset(seed=seed)  # checked first: a refused reset changes nothing
         self._scenario = scenario
@@ -576,6 +583,9 @@ class SupervisoryEnv(gymnasium.Env):
         self._session = EpisodeSession(self._scenario, noise, self.config, self.horizon_h, policy=self.policy)
         if self._session.request is None:
             result, _ = self._session.finish()
+            if result.estimator_failure is not None:
+                raise RuntimeError(f"the episode ended before its first supervisor call: the estimator failed "
+                                   f"({result.estimator_failure})")
             raise RuntimeError(f"the episode ended at {result.hours_simulated:g} h before its first supervisor call: "
                                "nothing to supervise (a longer horizon_h?)")
         self._last_obs = observation(self._session.request.summary.document)
@@ -612,10 +622,13 @@ class SupervisoryEnv(gymnasium.Env):
             return self._copy(obs), step_reward(obs, self.weights), False, False, info
         self._result, self._run = session.finish()
         failed = self._result.trip or self._result.shutdown_ordered
+        # the estimator failing ends the episode before its horizon: terminated, not a time
+        # limit, and no trip's penalty (the agent did not trip the plant)
+        stopped = failed or self._result.estimator_failure is not None
         info["time_h"] = float(self._result.hours_simulated)
         info["endpoints"] = endpoints(self._result)
         reward = -self.weights.trip_or_shutdown if failed else 0.0
-        return self._copy(self._last_obs), float(reward), bool(failed), not failed, info
+        return self._copy(self._last_obs), float(reward), bool(stopped), not stopped, info
 
     # --- for the researcher: the full record (it names the scenario and scores the truth)
     def result(self) -> EpisodeResult:
