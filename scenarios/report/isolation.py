@@ -262,6 +262,11 @@ def matrix(out: Path, workers: int = 2, only: list[Case] | None = None,
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "isolation_matrix.json", json.dumps({"rows": [asdict(r) for r in rows]}, indent=0))
     atomic_write(out / "isolation_matrix.md", matrix_table(rows))
+    # what the model says of each condition before any fault: the misses' first reason
+    idvs = sorted({c.idv for c in todo})
+    atomic_write(out / "detectability.md", "\n".join(
+        f"## {'Base case' if idv == 0 else f'IDV {idv}'}\n\n" + detectability_table(*detectability(settings, idv))
+        for idv in idvs))
     return rows
 
 
