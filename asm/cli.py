@@ -110,12 +110,15 @@ def _cmd_cache_verify(args: argparse.Namespace) -> int:
     """Check every entry of a response cache (exit 1 when one is damaged and left)."""
     from pathlib import Path
 
-    from asm.llm.cache import ResponseStore
+    from asm.llm.cache import NotACache, ResponseStore
 
     root = Path(args.dir)
     if not root.is_dir():
         raise plant_cli.BadInput(f"argument DIR: {root} is not a directory")
-    result = ResponseStore(root).verify(repair=args.repair)
+    try:
+        result = ResponseStore(root).verify(repair=args.repair)
+    except NotACache as exc:
+        raise plant_cli.BadInput(f"argument DIR: {exc}") from None
     for key, what in result.damaged:
         print(f"damaged {key}: {what}{' (removed)' if result.repaired else ''}")
     for path in result.leftovers:

@@ -452,11 +452,6 @@ def _meta_a_directory(root: Path) -> str:
     return key
 
 
-CACHE_ASM_HELD = pytest.mark.xfail(strict=True, reason="the check lives in asm/llm/cache.py, which is being changed "
-                                                       "elsewhere at the moment; the fix is prepared beside it")
-
-
-@CACHE_ASM_HELD
 @pytest.mark.parametrize("damage", [_moved, _stray, _body_a_directory, _meta_a_directory])
 def test_cache_verify_finds_misplaced_stray_and_unreadable_entries_and_repair_removes_them(tmp_path, capsys, damage):
     root = tmp_path / "cache"
@@ -470,7 +465,6 @@ def test_cache_verify_finds_misplaced_stray_and_unreadable_entries_and_repair_re
     assert code == 0
 
 
-@CACHE_ASM_HELD
 def test_cache_verify_refuses_a_directory_that_is_not_a_cache(capsys):
     code, err = _run(["cache", "verify", str(ROOT / "scenarios")], capsys)
     assert code == 2 and len(err) == 1 and "not a response cache" in err[0], err

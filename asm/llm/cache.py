@@ -23,6 +23,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
+import shutil
 import sys
 import threading
 import time
@@ -55,6 +57,15 @@ class CacheDamaged(CacheMiss):
 
 class Damaged(Exception):
     """A stored entry that does not verify; the message says how."""
+
+
+class NotACache(TepAsmError):
+    """A directory ``cache verify`` was pointed at that is no response cache."""
+
+
+MARKER = ".tep-asm-response-cache"  # written at a cache's root with its first entry
+_KEY = re.compile(r"[0-9a-f]{64}")
+_SHARD = re.compile(r"[0-9a-f]{2}")
 
 
 def canonical_request(provider: str, path: str, body: bytes, replicate: int) -> str:
@@ -100,6 +111,9 @@ class ResponseStore:
         sha256 is not the one recorded)."""
         meta_path, body_path = self._paths(key)
         has_meta, has_body = meta_path.exists(), body_path.exists()
+        for path in (meta_path, body_path):
+            if path.exists() and not path.is_file():
+                raise Damaged(f"its {path.suffix[1:]} is not a file (a directory or a special file in its place)")
         if not has_meta and not has_body:
             return None
         if not has_meta:
@@ -107,14 +121,17 @@ class ResponseStore:
         if not has_body:
             raise Damaged("its metadata has no body (the body deleted)")
         try:
-            meta = json.loads(meta_path.read_text())
+            meta = json.loads(meta_path.read_bytes().decode("utf-8"))
             recorded = (meta["key"], int(meta["status"]), str(meta["content_type"]), float(meta["latency_s"]),
                         str(meta["body_sha256"]))
-        except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+        except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
             raise Damaged(f"its metadata is unreadable or incomplete ({type(exc).__name__}: {str(exc)[:80]})") from None
         if recorded[0] != key:
             raise Damaged(f"its metadata names another key ({str(recorded[0])[:16]}...)")
-        body = body_path.read_bytes()
+        try:
+            body = body_path.read_bytes()
+        except OSError as exc:
+            raise Damaged(f"its body is unreadable ({type(exc).__name__})") from None
         digest = hashlib.sha256(body).hexdigest()
         if digest != recorded[4]:
             raise Damaged(f"its body's sha256 {digest[:16]}... is not the recorded {recorded[4][:16]}... "
@@ -128,6 +145,8 @@ class ResponseStore:
 
         meta_path, body_path = self._paths(key)
         meta_path.parent.mkdir(parents=True, exist_ok=True)
+        if not (self.root / MARKER).exists():  # what ``verify`` recognizes a cache by
+            atomic_write(self.root / MARKER, "tep-asm response cache: <key[:2]>/<key>.body and <key>.json\n")
         meta = {"key": key, "status": entry.status, "content_type": entry.content_type,
                 "latency_s": round(entry.latency_s, 4), "recorded_utc": datetime.now(timezone.utc).isoformat(
                     timespec="seconds"), "body_sha256": hashlib.sha256(entry.body).hexdigest(),
@@ -147,23 +166,67 @@ class ResponseStore:
         return sorted({p.name.split(".")[0] for p in self.root.glob("*/*") if p.suffix in (".json", ".body")
                        and not p.name.startswith(".")})
 
+    def check_is_cache(self) -> None:
+        """Refuse a directory that is no response cache: without the marker its first
+        entry writes, a cache from before the marker is recognized by its shape alone
+        (nothing but two-hex-digit shard directories, none empty of entries)."""
+        if (self.root / MARKER).is_file():
+            return
+        children = [p for p in self.root.iterdir() if not p.name.startswith(".")]
+        odd = [p.name for p in children if not (p.is_dir() and _SHARD.fullmatch(p.name))]
+        if odd or not children:
+            why = f"{odd[0]!r} is not a shard" if odd else "it is empty"
+            raise NotACache(f"{self.root} is not a response cache (no {MARKER}, and {why})")
+
+    def _misplaced(self) -> list[tuple[str, Path, str]]:
+        """Files in a shard that are no entry where they are: a name that is not a key,
+        or a key in another key's shard. (label, path, what is wrong)"""
+        out = []
+        for p in sorted(self.root.glob("*/*")):
+            if p.name.startswith(".") or p.suffix not in (".json", ".body"):
+                continue
+            stem = p.name.split(".")[0]
+            if not _KEY.fullmatch(stem):
+                out.append((stem, p, f"{p.relative_to(self.root)} is not named by a request key"))
+            elif p.parent.name != stem[:2]:
+                out.append((stem, p, f"{p.relative_to(self.root)} sits in shard {p.parent.name}, not {stem[:2]}"))
+        return out
+
     def verify(self, repair: bool = False) -> "Verification":
-        """Check every entry; with ``repair``, remove the damaged ones and leftover temporaries."""
-        damaged = []
-        for key in self.keys():
+        """Check every entry, and that each is where its key says; with ``repair``,
+        remove the damaged ones, the misplaced files and leftover temporaries."""
+        self.check_is_cache()
+        misplaced = self._misplaced()
+        wrong = {p for _, p, _ in misplaced}
+        damaged = [(label, what) for label, _, what in misplaced]
+        keys = sorted({p.name.split(".")[0] for p in self.root.glob("*/*") if p.suffix in (".json", ".body")
+                       and not p.name.startswith(".") and p not in wrong})
+        whole = 0
+        for key in keys:
             try:
                 self.get(key)
+                whole += 1
             except Damaged as exc:
                 damaged.append((key, str(exc)))
                 if repair:
                     for p in self._paths(key):
-                        p.unlink(missing_ok=True)
+                        _remove(p)
+        if repair:
+            for p in wrong:
+                _remove(p)
         leftovers = sorted(str(p) for p in self.root.glob("*/.*.tmp"))
         if repair:
             for p in leftovers:
                 Path(p).unlink(missing_ok=True)
-        return Verification(len(self.keys()) if repair else len(self.keys()) - len(damaged), tuple(damaged),
-                            tuple(leftovers), repair)
+        return Verification(whole, tuple(damaged), tuple(leftovers), repair)
+
+
+def _remove(path: Path) -> None:
+    """An entry's file, or whatever stands in its place."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink(missing_ok=True)
 
 
 @dataclass(frozen=True)
