@@ -378,8 +378,9 @@ class LoopSession:
                  policy: InvocationPolicy, source: ShadowSource, n_scans: int, operating_target: bool = True,
                  max_stretch_scans: int = MAX_STRETCH_SCANS) -> None:
         self._attempts: list[AttemptEntry] = []
-        self._steps = _loop(sim, changes, settings, policy, source, n_scans, operating_target, max_stretch_scans,
-                            self._attempts.append)
+        self._state = _LoopState(sorted(changes, key=lambda s: s.time_h))
+        self._steps = _loop(sim, self._state, settings, policy, source, n_scans, operating_target,
+                            max_stretch_scans, self._attempts.append)
         self.request: Request | None = None
         self._run: LoopRun | None = None
         self._advance(None)
@@ -407,6 +408,11 @@ class LoopSession:
         if self._run is None:
             raise RuntimeError("the loop has not ended")
         return self._run
+
+    def so_far(self) -> LoopRun:
+        """The record up to now: for a loop stopped by an exception out of its source (the
+        caller ends the episode there and keeps what was run and logged)."""
+        return self._run if self._run is not None else _record(self._state)
 
 
 @dataclass
@@ -631,16 +637,21 @@ def _proposal(st: _LoopState, sim: ClosedLoopSimulator, call: _Invocation, setti
     st.log.append(entry)
 
 
-def _loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], settings: ValidatorSettings,
-          policy: InvocationPolicy, source: ShadowSource, n_scans: int, operating_target: bool,
-          max_stretch_scans: int, on_attempt: Callable[[AttemptEntry], None]) -> Generator[Request, Reply, LoopRun]:
+def _record(st: _LoopState) -> LoopRun:
+    return LoopRun(ScanRecord.concat(st.parts), tuple(st.log), tuple(st.diagnoses), st.accepted, st.rejected,
+                   st.shutdown, st.faults, tuple(st.transcripts))
+
+
+def _loop(sim: ClosedLoopSimulator, st: _LoopState, settings: ValidatorSettings, policy: InvocationPolicy,
+          source: ShadowSource, n_scans: int, operating_target: bool, max_stretch_scans: int,
+          on_attempt: Callable[[AttemptEntry], None]) -> Generator[Request, Reply, LoopRun]:
     """The loop as a generator: it yields each supervisor request and takes the reply
-    back. Per stretch of scans: the action taking effect (``_effect``), the scans with the
+    back; ``st`` is its state, the caller's to read if the loop is stopped. Per stretch
+    of scans: the action taking effect (``_effect``), the scans with the
     alarms and the invocation policy (``_scans``), and on an invocation the summary
     (``_summary``) and the proposal with its verdict and revision (``_proposal``). Every
     invocation logs the layer's standing commitments (staged procedure stages not yet
     applied); in trajectory mode every rollout schedules them."""
-    st = _LoopState(sorted(changes, key=lambda s: s.time_h))
     window = int(round(TREND_WINDOW_H / SCAN_H))
     monitor = ResidualMonitor()
     residual_steps = int(round((WINDOW_H + GUARD_H + 1.0) / SCAN_H))
@@ -656,5 +667,4 @@ def _loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], settings:
             continue
         call = _summary(st, sim, source, settings, *invoked, monitor, residual_steps, operating_target)
         yield from _proposal(st, sim, call, settings, policy, on_attempt)
-    return LoopRun(ScanRecord.concat(st.parts), tuple(st.log), tuple(st.diagnoses), st.accepted, st.rejected,
-                   st.shutdown, st.faults, tuple(st.transcripts))
+    return _record(st)

@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
-from asm.interface import Diagnosis, parse_proposal
+from asm.interface import Diagnosis
 from asm.invocation import InvocationPolicy
 from asm.loop import AttemptEntry, EstimatedStart, IsolatingStart, LoopRun, LoopSession, ShadowSource
 from asm.protocol import Reply, Request, ShadowStart, Supervisor
@@ -454,26 +454,11 @@ class EpisodeSession:
         self.failure = Failure(f"{exc} at {at:.3f} h", self._invocations)
 
     def _failed_run(self) -> LoopRun:
-        """What the loop's own record would have held, from the answers it gave before
-        the estimator failed: the scans observed, the counts; no invocation log (the
-        loop keeps it to itself until it ends)."""
-        diagnoses, transcripts = [], []
-        accepted = rejected = faults = 0
-        for reply, entry in self._answered:
-            if reply.transcript is not None:
-                transcripts.append(reply.transcript)
-            if entry.get("held"):
-                faults += 1
-                continue
-            parsed = parse_proposal(reply.text)
-            if not isinstance(parsed, tuple):
-                diagnoses.append(parsed.diagnosis)
-            if not entry.get("accepted"):
-                rejected += 1
-            elif not isinstance(parsed, tuple) and parsed.action.kind != "none":
-                accepted += 1
-        return LoopRun(ScanRecord.concat(self._source.observed), (), tuple(diagnoses), accepted, rejected, False,
-                       faults, tuple(transcripts))
+        """What the loop had run and logged when the estimator failed: every invocation it
+        finished, the counts, the scans (before the first request, the scans observed)."""
+        if self.loop is not None:
+            return self.loop.so_far()
+        return LoopRun(ScanRecord.concat(self._source.observed), (), (), 0, 0, False, 0, ())
 
     def finish(self, log_path: Path | None = None,
                trajectory_path: Path | None = None) -> tuple[EpisodeResult, LoopRun]:

@@ -333,9 +333,10 @@ def test_a_fault_magnitude_of_one_span_is_accepted_and_the_frozen_suites_are_unc
 
 # the EKF updates once a 36-s scan (100 an hour); S1's first supervisor call is at 2 h
 @pytest.mark.parametrize("config_name, calls", [("scripted", 150), ("scripted", 250), ("scripted-bias", 250)])
-def test_an_estimator_failure_is_the_episodes_recorded_failure(monkeypatch, config_name, calls):
+def test_an_estimator_failure_is_the_episodes_recorded_failure(monkeypatch, tmp_path, config_name, calls):
     """The EKF's projection raising (as OSQP did for a 1e300-kPa bias) ends the episode
-    there: a result that says so, not an exception out of the campaign."""
+    there: a result that says so, not an exception out of the campaign, and the
+    invocations finished before it still logged."""
     from osqp.interface import OSQPException
 
     from estimation import ekf
@@ -353,12 +354,16 @@ def test_an_estimator_failure_is_the_episodes_recorded_failure(monkeypatch, conf
 
     monkeypatch.setattr(ekf.PlantEKF, "update", failing)
     scenario = load_suite(BENCHMARK).scenario("S1")
-    result = run_episode(scenario, 1, config(config_name), 6.0)
+    log = tmp_path / "log.jsonl"
+    result = run_episode(scenario, 1, config(config_name), 6.0, log_path=log)
     assert not result.success and not result.trip and result.estimator_failure
     assert "OSQPException" in result.estimator_failure
     assert abs(result.hours_simulated - n_calls / 100) < 0.05
     line = json.loads(result.to_json())
     assert line["estimator_failure"] == result.estimator_failure
+    logged = [json.loads(x)["time_h"] for x in log.read_text().splitlines()] if log.exists() else []
+    assert logged == ([2.0] if n_calls > 200 else []), logged
+    assert result.invocations == len(logged)
 
 
 # --- 10. --workers bounded ------------------------------------------------------------------
