@@ -14,7 +14,7 @@ from enum import Enum
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
 
 from tep_casadi import tags
-from tep_casadi.regulatory.actions import Action
+from tep_casadi.regulatory.actions import Action, SetpointAction
 
 MAX_PROPOSAL_CHARS = 4096  # a proposal is a few hundred characters; longer is refused unread
 
@@ -97,3 +97,15 @@ def what_if_tool_schema() -> dict:
     defs = union.pop("$defs", {})
     return {"type": "object", "properties": {"action": union}, "required": ["action"],
             "additionalProperties": False, "$defs": defs}
+
+
+def setpoint_outside_range(action: object) -> str | None:
+    """Why a set-point action's value is outside its validated range (the validator's
+    ``out_of_range``), or None. The shadow refuses such a value outright, so a what-if of
+    it is answered with this, before it runs (and costs no what-if)."""
+    if not isinstance(action, SetpointAction):
+        return None
+    t = tags.SETPOINTS[action.setpoint]
+    if t.range_low <= action.value <= t.range_high:
+        return None
+    return f"{action.setpoint} {action.value:g} outside [{t.range_low:g}, {t.range_high:g}] {t.unit}"

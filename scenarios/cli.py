@@ -191,7 +191,7 @@ def run_whatif(args: argparse.Namespace) -> dict:
     """The prediction under the action and under holding, and the true plant's answer."""
     from estimation.ekf import PlantEKF, filter_record
     from estimation.whatif import roll_out, roll_out_batch, shadow_stride, state_from_estimate
-    from scenarios.mcp_server import setpoint_outside_range
+    from asm.interface import setpoint_outside_range
     from tep_casadi.disturbances import STEP_H
     from tep_casadi.regulatory.actions import parse_action
     from tep_casadi.regulatory.closed_loop import STEPS_PER_SCAN

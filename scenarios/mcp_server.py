@@ -34,12 +34,11 @@ from mcp.server.mcpserver import Context, MCPServer
 from mcp.server.mcpserver.exceptions import ToolError
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError, WithJsonSchema
 
-from asm.interface import ACTION_BUDGET, WHAT_IF_CALLS, Diagnosis
+from asm.interface import ACTION_BUDGET, Diagnosis, WHAT_IF_CALLS, setpoint_outside_range
 from asm.prompt import part_a, part_b_document, part_b_text
 from asm.protocol import Reply, ShadowStart
-from tep_casadi import tags
 from tep_casadi.files import DirectoryLock, Locked, atomic_write
-from tep_casadi.regulatory.actions import Action, SetpointAction
+from tep_casadi.regulatory.actions import Action
 
 from scenarios.campaign import _package_version as package_version
 from scenarios.campaign import make_out
@@ -137,18 +136,6 @@ class StatusOut(BaseModel):
     tripped: bool | None = None  # at the end only
     shutdown_ordered: bool | None = None
     hours_simulated: float | None = None
-
-
-def setpoint_outside_range(action: object) -> str | None:
-    """Why a set-point action's value is outside its validated range (the validator's
-    ``out_of_range``), or None. The shadow refuses such a value outright, so a what-if of
-    it is answered here, before it runs."""
-    if not isinstance(action, SetpointAction):
-        return None
-    t = tags.SETPOINTS[action.setpoint]
-    if t.range_low <= action.value <= t.range_high:
-        return None
-    return f"{action.setpoint} {action.value:g} outside [{t.range_low:g}, {t.range_high:g}] {t.unit}"
 
 
 class EpisodeEnded(Exception):

@@ -132,6 +132,26 @@ def test_too_many_tool_calls(scenario, tmp_path):
     assert codes(entry) == ["turn_limit"]
 
 
+@pytest.mark.parametrize("value", [31.0, 1e308, -5.0])
+def test_a_what_if_outside_the_validated_range_is_answered_and_costs_nothing(scenario, tmp_path, value):
+    """The shadow refuses a set-point outside its validated range outright: the tool
+    answers out_of_range with the range, as the MCP server's does, and the model keeps
+    its whole what-if budget."""
+    outside = {"kind": "setpoint", "setpoint": "production_rate", "value": value}
+    calls = [outside] + [{"kind": "none"}] * 2
+    replies = [Reply(body=openai_completion(None, [openai_tool_call(f"c{i}", "what_if", a)],
+                                            finish_reason="tool_calls")) for i, a in enumerate(calls)]
+    hold = {"diagnosis": "unknown", "action": {"kind": "none"}}
+    with FakeProvider(replies + [Reply(body=openai_completion(decision_text(hold)))]) as fp:
+        result, entry = episode(scenario, tmp_path, fp.url, max_tool_calls=2)
+    answer = json.loads(fp.seen[1].json()["messages"][-1]["content"])
+    assert answer["error"] == "out_of_range" and "production_rate" in answer["detail"]
+    tr = entry["attempts"][0]["transcript"]
+    ran = [u for t in tr["turns"] for u in t["tool_uses"] if not u["is_error"]]
+    assert len(ran) == 2 and "tool budget exhausted" not in tr["notes"]  # the refused one cost nothing
+    assert entry["attempts"][0]["accepted"] and result.final_diagnosis == "unknown"
+
+
 def test_out_of_vocabulary_diagnosis(scenario, tmp_path):
     bad = {"diagnosis": "pump_failure", "action": {"kind": "none"}}
     with FakeProvider(responder=lambda s: Reply(body=openai_completion(decision_text(bad)))) as fp:

@@ -22,7 +22,7 @@ from urllib.parse import urlsplit
 from pydantic import TypeAdapter, ValidationError
 
 from asm.protocol import Reply, Request
-from asm.interface import Reason, what_if_tool_schema
+from asm.interface import Reason, setpoint_outside_range, what_if_tool_schema
 from asm.llm.adapters import Adapter, ProviderFault, ToolCall, Turn, Usage, adapter_for, sdk_transport
 from asm.llm.cache import CacheMode, CachingTransport, ResponseStore
 from asm.llm.configs import ModelConfig, Price, prices
@@ -179,16 +179,21 @@ class LLMSupervisor:
             notes.append("tool budget exhausted")
             return ToolUse(call.name, call.arguments, json.dumps({"error": "tool_budget_exhausted",
                                                                   "detail": TOOL_BUDGET_NOTE}), True)
-        conv.tool_calls_used += 1
         try:
             args = json.loads(call.arguments) if call.arguments.strip() else {}
             if isinstance(args, dict) and isinstance(args.get("action"), dict):
                 args = args["action"]  # the tool's schema wraps the action as `action` (providers want an object)
             action = _ACTION.validate_python(args)
         except (ValueError, ValidationError) as exc:
+            conv.tool_calls_used += 1
             detail = exc.errors()[0]["msg"] if isinstance(exc, ValidationError) else str(exc)
             return ToolUse(call.name, call.arguments, json.dumps({"error": "not_in_interface",
                                                                   "detail": str(detail)[:200]}), True)
+        outside = setpoint_outside_range(action)
+        if outside is not None:  # the shadow refuses it outright: answered as the MCP tool answers, at no cost
+            notes.append("what-if outside the validated range")
+            return ToolUse(call.name, call.arguments, json.dumps({"error": "out_of_range", "detail": outside}), True)
+        conv.tool_calls_used += 1
         outcome = request.what_if(action)
         return ToolUse(call.name, call.arguments, json.dumps(outcome.as_dict(), sort_keys=True), False)
 
