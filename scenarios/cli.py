@@ -22,7 +22,7 @@ from tep_casadi.regulatory.closed_loop import SCAN_H
 from tep_casadi.simulator import MAX_RUN_H
 from estimation.whatif import SHADOW_STEP_S
 
-from scenarios.campaign import BENCHMARK, BENCHMARK_V2, check_workers, run_campaign
+from scenarios.campaign import BENCHMARK, BENCHMARK_V2, check_workers, make_out, run_campaign
 
 MAX_WHATIF_H = 48.0  # the longest what-if or validator horizon: an episode
 RECHECK_FLOORS = "25,50,100"  # study validator's floors, kPa
@@ -279,6 +279,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
     campaign = load(Path(args.campaign))
+    make_out(out)  # before the study runs: an --out that cannot be made loses nothing
     result = validator_study(campaign, horizons, floors, args.temperature_floor)
     write_study(result, out)
     print(study_markdown(result), end="")
@@ -323,6 +324,7 @@ def _cmd_counterfactual(args: argparse.Namespace) -> int:
                                  "(no manifest.json)")
     campaign = load(Path(args.campaign))
     check_campaign(campaign)  # refused before anything runs
+    make_out(out)
     result = counterfactual_study(campaign, horizons, floors, workers, progress=sys.stderr)
     write_counterfactual(result, out)
     print(counterfactual_markdown(result), end="")
@@ -362,12 +364,14 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
         if not (Path(args.campaign) / "manifest.json").is_file():
             raise plant_cli.BadInput(f"argument --campaign: {args.campaign} is not a campaign directory "
                                      "(no manifest.json)")
+        make_out(out)  # before the study runs: an --out that cannot be made loses nothing
         result = campaign_study(Path(args.campaign), settings, args.workers)
     else:
         suites = [Path(x) for x in args.suite] if args.suite else None
         for x in suites or ():
             if not x.is_file():
                 raise plant_cli.BadInput(f"argument --suite: {x} is not a file")
+        make_out(out)
         result = stress_study(args.stress, args.seed, settings, args.workers,
                               *(() if suites is None else (tuple(suites),)))
     write(result, out)
@@ -388,7 +392,9 @@ def _cmd_shadow_step(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(args.campaign) / "shadow_step"
     if out.exists() and not out.is_dir():
         raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
-    study = shadow_step_study(load(Path(args.campaign)), horizon_h=args.horizon_h, limit=args.limit)
+    campaign = load(Path(args.campaign))
+    make_out(out)  # before the study runs: an --out that cannot be made loses nothing
+    study = shadow_step_study(campaign, horizon_h=args.horizon_h, limit=args.limit)
     write_shadow_step(study, out)
     print(shadow_step_markdown(study), end="")
     print(f"written to {out}")

@@ -121,6 +121,42 @@ def test_an_out_that_cannot_be_made_is_one_line_before_anything_runs(tmp_path, c
     assert _listing(tmp_path) == before
 
 
+@pytest.fixture
+def studies_refused(monkeypatch):
+    """Every study's work replaced by ``Started``: an --out checked only after the work
+    shows as an exception, without running the study."""
+    from scenarios.report import counterfactual, shadow_step, soundness, study
+
+    def started(*args, **kw):
+        raise Started()
+
+    for module, name in ((study, "validator_study"), (counterfactual, "counterfactual_study"),
+                         (soundness, "campaign_study"), (soundness, "stress_study"),
+                         (shadow_step, "shadow_step_study")):
+        monkeypatch.setattr(module, name, started)
+
+
+@pytest.mark.parametrize("kind", ["under a file", "in /proc"])
+@pytest.mark.parametrize("command", ["study validator", "study validator --counterfactual", "study soundness",
+                                     "study soundness --stress", "study shadow-step"])
+def test_a_study_out_that_cannot_be_made_is_one_line_before_the_study_runs(tmp_path, tmp_path_factory, capsys,
+                                                                           studies_refused, command, kind):
+    from report_support import tiny_campaigns
+
+    scripted = str(tiny_campaigns(tmp_path_factory)["scripted"])
+    out = _unmakeable(tmp_path, kind)
+    argv = {"study validator": ["study", "validator", "--campaign", scripted, "--out", out],
+            "study validator --counterfactual": ["study", "validator", "--counterfactual", "--campaign", scripted,
+                                                 "--out", out],
+            "study soundness": ["study", "soundness", "--campaign", scripted, "--out", out],
+            "study soundness --stress": ["study", "soundness", "--stress", "3", "--out", out],
+            "study shadow-step": ["study", "shadow-step", "--campaign", scripted, "--out", out]}[command]
+    before = _listing(tmp_path)
+    code, err = _run(argv, capsys)
+    assert code == 2 and len(err) == 1 and "--out" in err[0] and "cannot create" in err[0], err
+    assert _listing(tmp_path) == before
+
+
 # --- 2. two servers on one --out ------------------------------------------------------------
 def test_a_second_mcp_server_on_the_same_out_is_refused_and_the_first_keeps_its_episode(tmp_path):
     out = tmp_path / "episode"
