@@ -51,8 +51,8 @@ def _fdi_settings(args: argparse.Namespace):
 
 
 def _cmd_detection(args: argparse.Namespace) -> int:
-    from scenarios.report.detection import study as detection_study
-    from scenarios.report import isolation
+    from scenarios.studies.detection import study as detection_study
+    from scenarios.studies import isolation
 
     settings = _fdi_settings(args)
     workers = STUDY_WORKERS if args.workers is None else args.workers
@@ -265,7 +265,7 @@ def _numbers(text: str, flag: str, positive: bool) -> list[float]:
 
 def _cmd_study(args: argparse.Namespace) -> int:
     from scenarios.report.load import load
-    from scenarios.report.study import study_markdown, validator_study, write_study
+    from scenarios.studies.validator import study_markdown, validator_study, write_study
 
     if args.counterfactual:
         return _cmd_counterfactual(args)
@@ -303,7 +303,7 @@ def _study_horizons(text: str) -> list[float]:
 
 
 def _cmd_counterfactual(args: argparse.Namespace) -> int:
-    from scenarios.report.counterfactual import (check_campaign, counterfactual_markdown, counterfactual_study,
+    from scenarios.studies.counterfactual import (check_campaign, counterfactual_markdown, counterfactual_study,
                                                  write_counterfactual)
     from scenarios.report.load import load
 
@@ -333,7 +333,7 @@ def _cmd_counterfactual(args: argparse.Namespace) -> int:
 
 
 def _cmd_soundness(args: argparse.Namespace) -> int:
-    from scenarios.report.soundness import Settings, campaign_study, markdown, stress_study, write
+    from scenarios.studies.soundness import Settings, campaign_study, markdown, stress_study, write
 
     if (args.campaign is None) == (args.stress is None):
         raise plant_cli.BadInput("study soundness: give exactly one of --campaign DIR and --stress N")
@@ -382,7 +382,7 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
 
 def _cmd_shadow_step(args: argparse.Namespace) -> int:
     from scenarios.report.load import load
-    from scenarios.report.shadow_step import shadow_step_markdown, shadow_step_study, write_shadow_step
+    from scenarios.studies.shadow_step import shadow_step_markdown, shadow_step_study, write_shadow_step
 
     if not (math.isfinite(args.horizon_h) and SCAN_H <= args.horizon_h <= MAX_WHATIF_H):
         raise plant_cli.BadInput(f"argument --horizon-h: {args.horizon_h:g} h is outside one 36-s scan "

@@ -1,4 +1,4 @@
-"""The counterfactual validator-sensitivity study (scenarios/report/counterfactual.py) on a
+"""The counterfactual validator-sensitivity study (scenarios/studies/counterfactual.py) on a
 real scripted campaign of a tiny suite: the re-run at the recorded settings reproduces the
 campaign exactly, a floor that rejects a proposal the campaign accepted changes that
 episode's course and the table says so, the command writes its files, and bad input is
@@ -21,10 +21,10 @@ from asm.validator import ValidatorSettings
 from scenarios import cli
 from scenarios.campaign import BENCHMARK, run_campaign
 from scenarios.model import load_suite
-from scenarios.report.counterfactual import (FILES, _mismatch, counterfactual_markdown, counterfactual_study,
+from scenarios.studies.counterfactual import (FILES, _mismatch, counterfactual_markdown, counterfactual_study,
                                              write_counterfactual)
 from scenarios.report.load import load
-from scenarios.report.soundness import labelled_proposal
+from scenarios.studies.soundness import labelled_proposal
 
 OWN = (ValidatorSettings().horizon_h, ValidatorSettings().pressure_margin_floor_kpa)
 # On the tiny suite, at 150 kPa and 6 h, the validator vetoes one A1 proposal the campaign
@@ -184,7 +184,7 @@ def test_an_episode_whose_verdicts_are_the_same_at_a_floor_is_not_re_run_and_equ
     is the same with the same reasons, so the study takes that run; a real re-run at 150
     kPa gives the same line and the same verdicts. A1 seed 3's differ, so it is re-run."""
     from scenarios.configs import config
-    from scenarios.report.counterfactual import _verdicts, settings_for
+    from scenarios.studies.counterfactual import _verdicts, settings_for
     from scenarios.truth import watched_run
 
     assert result.re_run[HIGH] == 1 and result.re_run[OWN] == 2

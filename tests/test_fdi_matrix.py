@@ -1,4 +1,4 @@
-"""The isolation matrix (scenarios/report/isolation.py; docs/estimation.md, "Fault detection
+"""The isolation matrix (scenarios/studies/isolation.py; docs/estimation.md, "Fault detection
 and isolation"): every continuous XMEAS with a bias of each sign, a drift of each sign
 (both at the isolation criterion's size: 5 noise standard deviations, reached in 1 h by a
 drift) and a freeze, every XMV stuck, at the base case and under IDV 1 and IDV 4.
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import pytest
 
-from scenarios.report.isolation import CRITERION_H, Case, cases, detectability, matrix, run_case
+from scenarios.studies.isolation import CRITERION_H, Case, cases, detectability, matrix, run_case
 from tep_casadi.faults import FaultKind
 
 CLEAR = 4.0  # expected log-likelihood ratio at 0.5 h over the detection threshold: clearly isolable

@@ -5,7 +5,9 @@ imports inside functions included.
     estimation   the operator's model                 imports neither asm nor scenarios
     asm          the decision layer                   does not import scenarios
     scenarios    the benchmark: runs supervisors, the only reader of the true plant's state
-    face         every ``cli`` module and ``scenarios.report``: imported by nothing below it
+    face         every ``cli`` module, ``scenarios.report`` and ``scenarios.studies``: imported
+                 by nothing below it; a study may use the report's drawing, the report
+                 (which draws what a campaign wrote) never runs a study
 
 No import cycle between modules anywhere. A concept two layers need lives in the lower one.
 """
@@ -70,8 +72,12 @@ def imports(modules: dict[str, Path]) -> dict[str, set[str]]:
     return graph
 
 
+def _within(module: str, package: str) -> bool:
+    return module == package or module.startswith(package + ".")
+
+
 def is_face(module: str) -> bool:
-    return module.split(".")[-1] == "cli" or module == "scenarios.report" or module.startswith("scenarios.report.")
+    return module.split(".")[-1] == "cli" or _within(module, "scenarios.report") or _within(module, "scenarios.studies")
 
 
 def violations(graph: dict[str, set[str]]) -> list[str]:
@@ -84,6 +90,8 @@ def violations(graph: dict[str, set[str]]) -> list[str]:
                 out.append(f"{a} -> {b} ({layer} never imports {b.split('.')[0]})")
             elif is_face(b) and not is_face(a):
                 out.append(f"{a} -> {b} (the command line and reports are imported by nothing below them)")
+            elif _within(a, "scenarios.report") and _within(b, "scenarios.studies"):
+                out.append(f"{a} -> {b} (the report draws what a campaign wrote; it never runs a study)")
     return out
 
 
@@ -138,7 +146,8 @@ def test_no_import_cycle_between_modules():
 
 def test_the_reader_catches_what_it_is_meant_to(tmp_path):
     """The checks themselves can fail: a lazy upward import inside a function, a relative
-    import into the face and a two-module cycle are each reported."""
+    import into the face, the report running a study, a benchmark module importing a study
+    and a two-module cycle are each reported."""
     for pkg in PACKAGES:
         (tmp_path / pkg).mkdir()
         (tmp_path / pkg / "__init__.py").write_text("")
@@ -147,6 +156,12 @@ def test_the_reader_catches_what_it_is_meant_to(tmp_path):
     (tmp_path / "asm" / "cli.py").write_text("")
     (tmp_path / "asm" / "loop.py").write_text("from . import cli\n")
     (tmp_path / "scenarios" / "a.py").write_text("from scenarios import b\n")
+    for sub in ("report", "studies"):
+        (tmp_path / "scenarios" / sub).mkdir()
+        (tmp_path / "scenarios" / sub / "__init__.py").write_text("")
+    (tmp_path / "scenarios" / "studies" / "soundness.py").write_text("from scenarios.report import draw\n")
+    (tmp_path / "scenarios" / "report" / "draw.py").write_text("def f():\n    from scenarios.studies import soundness\n")
+    (tmp_path / "scenarios" / "episode.py").write_text("import scenarios.studies.soundness\n")
     (tmp_path / "scenarios" / "b.py").write_text("import scenarios.a\n")
     global ROOT
     saved, ROOT = ROOT, tmp_path
@@ -157,6 +172,9 @@ def test_the_reader_catches_what_it_is_meant_to(tmp_path):
     found = violations(graph)
     assert any(v.startswith("tep_casadi.plant -> estimation.ekf") for v in found)
     assert any(v.startswith("asm.loop -> asm.cli") for v in found)
+    assert any(v.startswith("scenarios.report.draw -> scenarios.studies.soundness (the report") for v in found)
+    assert any(v.startswith("scenarios.episode -> scenarios.studies.soundness") for v in found)
+    assert not any(v.startswith("scenarios.studies.soundness ->") for v in found)  # a study may draw
     assert ["scenarios.a", "scenarios.b"] in cycles(graph)
     assert ["estimation.ekf", "tep_casadi.plant"] in cycles(graph)
 

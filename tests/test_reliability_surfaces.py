@@ -125,7 +125,8 @@ def test_an_out_that_cannot_be_made_is_one_line_before_anything_runs(tmp_path, c
 def studies_refused(monkeypatch):
     """Every study's work replaced by ``Started``: an --out checked only after the work
     shows as an exception, without running the study."""
-    from scenarios.report import counterfactual, shadow_step, soundness, study
+    from scenarios.studies import counterfactual, shadow_step, soundness
+    from scenarios.studies import validator as study
 
     def started(*args, **kw):
         raise Started()
@@ -412,7 +413,8 @@ def no_work(monkeypatch):
     """The commands' work, replaced by a refusal to start: a bound checked too late
     shows as ``Started``, without forking the pool it would have forked."""
     from scenarios import calibrate, campaign
-    from scenarios.report import build, counterfactual, isolation, soundness
+    from scenarios.report import build
+    from scenarios.studies import counterfactual, isolation, soundness
 
     def started(*args, **kw):
         raise Started()

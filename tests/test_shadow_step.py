@@ -12,7 +12,7 @@ from report_support import tiny_campaigns
 
 from estimation.whatif import shadow_stride
 from scenarios.report.load import load
-from scenarios.report.shadow_step import shadow_step_markdown, shadow_step_study, write_shadow_step
+from scenarios.studies.shadow_step import shadow_step_markdown, shadow_step_study, write_shadow_step
 
 
 @pytest.fixture(scope="module")

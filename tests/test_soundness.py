@@ -1,4 +1,4 @@
-"""The soundness study (scenarios/report/soundness.py): the stress set is a function of its
+"""The soundness study (scenarios/studies/soundness.py): the stress set is a function of its
 seed, a campaign's recorded verdicts are re-judged identically, the command writes its
 tables, and bad input is one line."""
 
@@ -13,7 +13,7 @@ import pytest
 
 from scenarios.campaign import BENCHMARK, run_campaign
 from scenarios.model import load_suite
-from scenarios.report.soundness import (FAMILIES, MODES, STARTS, Settings, _admissible, _capture, campaign_study,
+from scenarios.studies.soundness import (FAMILIES, MODES, STARTS, Settings, _admissible, _capture, campaign_study,
                                         stress_draws)
 
 SERIAL = SimpleNamespace(map=map)  # the study's pool, in this process
@@ -125,7 +125,7 @@ def test_the_bias_start_is_judged_beside_the_others_and_changes_none_of_theirs(t
     episodes alongside; its start is judged as a fourth, and the other three starts'
     verdicts, labels and the stress set itself are what they are without it."""
     from scenarios.configs import BIAS_TAGS
-    from scenarios.report.soundness import BIAS_START, judge
+    from scenarios.studies.soundness import BIAS_START, judge
 
     with_bias = _capture(tiny[1], "scripted", SERIAL, bias_tags=BIAS_TAGS)
     assert all(i.truth.bias_start is not None for i in with_bias) and all(i.truth.bias_start is None
@@ -148,7 +148,7 @@ def test_the_fdi_start_is_judged_beside_the_others_and_changes_none_of_theirs(ti
     """``--fdi-start``: the fault-isolating estimate filters the same episodes alongside;
     its start is judged as one more, and the other starts' verdicts, labels and the stress
     set are what they are without it."""
-    from scenarios.report.soundness import FDI_START, judge
+    from scenarios.studies.soundness import FDI_START, judge
 
     with_fdi = _capture(tiny[1], "scripted", SERIAL, fdi=True)
     assert all(i.truth.fdi_start is not None for i in with_fdi) and all(i.truth.fdi_start is None for i in instants)

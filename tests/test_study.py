@@ -11,7 +11,7 @@ import pytest
 from report_support import tiny_campaigns
 
 from scenarios.report.load import load
-from scenarios.report.study import validator_study, write_study
+from scenarios.studies.validator import validator_study, write_study
 from scenarios.model import CampaignError
 
 HORIZONS = [2.0, 6.0, 8.0]

@@ -90,7 +90,7 @@ def test_the_binary_endpoint_is_the_scenarios_own():
 
 
 def test_detection_of_a_biased_pressure_transmitter_by_the_bias_state_and_no_flag_before_it():
-    from scenarios.report.detection import detect
+    from scenarios.studies.detection import detect
 
     sc = next(s for s in V2.scenarios if any(f.kind.value == "sensor_bias" for f in s.faults) and not s.disturbances)
     row = detect(sc, 1, 12.0)

@@ -145,7 +145,7 @@ def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = B
 
 
 def _comparator():
-    from scenarios.report.isolation import comparator
+    from scenarios.studies.isolation import comparator
 
     return comparator()
 

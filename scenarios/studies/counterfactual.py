@@ -1,6 +1,6 @@
 """The counterfactual validator-sensitivity study (``tep-asm study validator --counterfactual``).
 
-The re-check study (``scenarios/report/study.py``) judges a campaign's recorded proposals
+The re-check study (``scenarios/studies/validator.py``) judges a campaign's recorded proposals
 again under other shadow horizons and pressure-margin floors, but cannot say what would
 have followed a different verdict. This study re-runs whole episodes instead: every
 episode of the campaign's configuration, under the validator with each (horizon, floor)
@@ -50,8 +50,8 @@ from scenarios.episode import EpisodeResult
 from scenarios.model import CampaignError, Scenario
 from scenarios.report.load import Campaign, Invocation
 from scenarios.report.render import markdown_grid, to_csv
-from scenarios.report.soundness import fmt_rate, labelled_proposal, wilson_rate
-from scenarios.report.study import SHADOWED
+from scenarios.studies.soundness import fmt_rate, labelled_proposal, wilson_rate
+from scenarios.studies.validator import SHADOWED
 from scenarios.truth import TruePlant, label, watched_run
 from tep_casadi import tags
 from tep_casadi.files import atomic_write
