@@ -333,7 +333,8 @@ def _cmd_counterfactual(args: argparse.Namespace) -> int:
 
 
 def _cmd_soundness(args: argparse.Namespace) -> int:
-    from scenarios.studies.soundness import Settings, campaign_study, markdown, stress_study, write
+    from scenarios.studies.soundness import (Settings, campaign_study, markdown, stress_study, stress_suites,
+                                             studied_campaign, write)
 
     if (args.campaign is None) == (args.stress is None):
         raise plant_cli.BadInput("study soundness: give exactly one of --campaign DIR and --stress N")
@@ -364,16 +365,17 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
         if not (Path(args.campaign) / "manifest.json").is_file():
             raise plant_cli.BadInput(f"argument --campaign: {args.campaign} is not a campaign directory "
                                      "(no manifest.json)")
+        camp = studied_campaign(Path(args.campaign))  # refused before --out is made
         make_out(out)  # before the study runs: an --out that cannot be made loses nothing
-        result = campaign_study(Path(args.campaign), settings, args.workers)
+        result = campaign_study(camp, settings, args.workers)
     else:
         suites = [Path(x) for x in args.suite] if args.suite else None
         for x in suites or ():
             if not x.is_file():
                 raise plant_cli.BadInput(f"argument --suite: {x} is not a file")
+        loaded = stress_suites(*(() if suites is None else (tuple(suites),)))  # read before --out is made
         make_out(out)
-        result = stress_study(args.stress, args.seed, settings, args.workers,
-                              *(() if suites is None else (tuple(suites),)))
+        result = stress_study(args.stress, args.seed, settings, args.workers, loaded)
     write(result, out)
     print(markdown(result), end="")
     print(f"written to {out}")
@@ -382,7 +384,7 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
 
 def _cmd_shadow_step(args: argparse.Namespace) -> int:
     from scenarios.report.load import load
-    from scenarios.studies.shadow_step import shadow_step_markdown, shadow_step_study, write_shadow_step
+    from scenarios.studies.shadow_step import shadow_starts, shadow_step_markdown, shadow_step_study, write_shadow_step
 
     if not (math.isfinite(args.horizon_h) and SCAN_H <= args.horizon_h <= MAX_WHATIF_H):
         raise plant_cli.BadInput(f"argument --horizon-h: {args.horizon_h:g} h is outside one 36-s scan "
@@ -393,6 +395,7 @@ def _cmd_shadow_step(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise plant_cli.BadInput(f"argument --out: {out} exists and is not a directory")
     campaign = load(Path(args.campaign))
+    shadow_starts(campaign)  # refused before --out is made
     make_out(out)  # before the study runs: an --out that cannot be made loses nothing
     study = shadow_step_study(campaign, horizon_h=args.horizon_h, limit=args.limit)
     write_shadow_step(study, out)

@@ -8,7 +8,7 @@ import threading
 
 import pytest
 
-from asm.llm.cache import CacheMiss, CacheMode, Entry, ResponseStore, canonical_request, request_key
+from asm.llm.cache import MARKER, CacheMiss, CacheMode, Entry, ResponseStore, canonical_request, request_key
 from fake_provider import FakeProvider, Reply, anthropic_message, anthropic_text, openai_completion
 from llm_support import decision_text, request, supervisor
 
@@ -89,7 +89,7 @@ def test_parallel_writers_leave_one_whole_entry(tmp_path):
         t.join()
     got = store.get(key)
     assert got.body in payloads  # one writer's whole body, never a mix
-    leftovers = [p for p in tmp_path.glob("**/.*") if p.name != ".lock"]  # the shard's writer lock stays
+    leftovers = [p for p in tmp_path.glob("**/.*") if p.name not in (".lock", MARKER)]  # lock and root marker stay
     assert leftovers == []  # no temporary files left behind
 
 

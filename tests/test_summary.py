@@ -311,14 +311,21 @@ def test_instrument_health_is_there_only_while_the_estimator_holds_a_fault(s1_wi
             _held(FaultKind.SENSOR_DRIFT, "stripper_level", -5.0, offset=-2.5),
             _held(FaultKind.SENSOR_FREEZE, "reactor_level", 74.9),
             _held(FaultKind.VALVE_STUCK, "a_c_feed_flow", 61.3))
-    doc = build(_inputs(t, y, diag, instrument_health=held), budget_tokens=150).document
+    inp = _inputs(t, y, diag, instrument_health=held)
+    tiers = summary._fields(inp)
+    top = min(tiers)
+    assert "instrument_health" in tiers[top]
+    # the tightest budget the top tier fits in: every lower tier is dropped, the health stays
+    tight = build(inp, budget_tokens=summary.estimate_tokens(summary._text(dict(tiers[top]))))
+    assert set(tight.dropped_tiers) == {t.name.lower() for t in tiers if t != top}
+    doc = tight.document
     entries = doc["instrument_health"]
     assert [(e["tag"], e["kind"]) for e in entries] == [("reactor_pressure", "bias"), ("stripper_level", "drift"),
                                                         ("reactor_level", "frozen"), ("a_c_feed_flow", "stuck")]
     assert entries[0]["unit"] == "kPa gauge" and entries[1]["unit"] == "%/h" and entries[1]["offset"] == -2.5
     assert entries[3]["unit"] == "%" and entries[0]["since_h"] == 2.0 and entries[0]["confidence"] == 0.97
     TypeAdapter(summary.SummaryDocument).validate_python(doc, strict=True)
-    assert "instrument_health" in build(_inputs(t, y, diag, instrument_health=held), budget_tokens=150).text
+    assert "instrument_health" in tight.text
 
 
 def test_the_instrument_rules_compensate_a_loop_and_shed_when_the_projection_still_trips():

@@ -75,13 +75,19 @@ def _rollout(ctx: ShadowContext, horizon_h: float, stride: int) -> tuple[np.ndar
     return rec.steps[ends], rec.y[ends][:, cols], trip, wall
 
 
-def shadow_step_study(campaign: Campaign, strides: tuple[int, ...] = (2, 4), horizon_h: float = 6.0,
-                      limit: int | None = None) -> ShadowStepStudy:
-    """Every logged start of ``campaign`` (at most ``limit``), held over ``horizon_h``."""
+def shadow_starts(campaign: Campaign) -> list[ShadowContext]:
+    """Every shadow start ``campaign`` logged; refused before anything runs when there is none."""
     contexts = [ShadowContext.from_dict(inv.shadow) for run in campaign.episodes for inv in run.invocations
                 if inv.shadow is not None]
     if not contexts:
         raise CampaignError(f"{campaign.path} logged no shadow starts: run a supervised campaign with the shadow on")
+    return contexts
+
+
+def shadow_step_study(campaign: Campaign, strides: tuple[int, ...] = (2, 4), horizon_h: float = 6.0,
+                      limit: int | None = None) -> ShadowStepStudy:
+    """Every logged start of ``campaign`` (at most ``limit``), held over ``horizon_h``."""
+    contexts = shadow_starts(campaign)
     contexts = contexts[:limit] if limit else contexts
     sq = {m: np.zeros(len(VARIABLES)) for m in strides}
     worst = {m: np.zeros(len(VARIABLES)) for m in strides}

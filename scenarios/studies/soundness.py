@@ -53,7 +53,7 @@ from tep_casadi.regulatory.actions import (Action, ActivateAction, NoAction, Pro
 from scenarios.campaign import BENCHMARK, BENCHMARK_V2, episode_key, worker_pool
 from scenarios.configs import config
 from scenarios.model import CampaignError, Scenario, Suite, load_suite
-from scenarios.report.load import load
+from scenarios.report.load import Campaign, load
 from scenarios.report.render import to_csv, to_markdown
 from scenarios.stats import wilson
 from scenarios.truth import TruePlant, TrueInstant, contexts, label, watched_run
@@ -556,11 +556,17 @@ class SoundnessResult:
         return round(len(self.judged) / self.wall_s, 3) if self.wall_s > 0 else float("nan")
 
 
+def stress_suites(paths: Sequence[Path] = (BENCHMARK, BENCHMARK_V2)) -> tuple[Suite, ...]:
+    """The suites a stress study draws its instants from, read and checked before anything runs."""
+    return tuple(load_suite(p) for p in paths)
+
+
 def stress_study(n: int, seed: int, settings: Settings, workers: int = WORKERS,
-                 suites: Sequence[Path] = (BENCHMARK, BENCHMARK_V2)) -> SoundnessResult:
+                 suites: Sequence[Path | Suite] = (BENCHMARK, BENCHMARK_V2)) -> SoundnessResult:
     t0 = time.perf_counter()
+    loaded = [s if isinstance(s, Suite) else load_suite(s) for s in suites]
     with worker_pool(workers) as pool:
-        instants = [i for p in suites for i in _capture(load_suite(p), STRESS_CONFIG, pool,
+        instants = [i for s in loaded for i in _capture(s, STRESS_CONFIG, pool,
                                                          bias_tags=settings.bias_tags, fdi=settings.fdi)]
         draws = stress_draws(instants, n, seed, max(settings.horizons_h + (DEFAULT.horizon_h,)))
         groups: dict[int, tuple[Instant, list[Draw]]] = {}
@@ -578,8 +584,9 @@ def labelled_proposal(text: str) -> Proposal | None:
     return p if isinstance(p, Proposal) and not isinstance(p.action, (NoAction, ShutdownAction)) else None
 
 
-def campaign_study(campaign_dir: Path, settings: Settings, workers: int = WORKERS) -> SoundnessResult:
-    t0 = time.perf_counter()
+def studied_campaign(campaign_dir: Path) -> Campaign:
+    """The campaign whose proposals a soundness study labels, refused before anything runs
+    when its episodes cannot be re-run."""
     camp = load(campaign_dir)
     cfg = config(camp.config)
     if camp.suite is None:
@@ -589,6 +596,13 @@ def campaign_study(campaign_dir: Path, settings: Settings, workers: int = WORKER
     if cfg.model is not None:
         raise CampaignError(f"{camp.config} is a model configuration: re-running it needs its response cache; "
                             "the soundness study re-runs the built-in supervisors only")
+    return camp
+
+
+def campaign_study(campaign: Path | Campaign, settings: Settings, workers: int = WORKERS) -> SoundnessResult:
+    t0 = time.perf_counter()
+    camp = campaign if isinstance(campaign, Campaign) else studied_campaign(campaign)
+    campaign_dir = camp.path
     expect = {e.key: json.loads(e.result.to_json()) for e in camp.episodes}
     with worker_pool(workers) as pool:
         instants = _capture(camp.suite, camp.config, pool, expect, settings.bias_tags, settings.fdi)
