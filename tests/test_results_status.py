@@ -67,3 +67,15 @@ def test_not_a_repository_is_one_line_and_exit_2(tmp_path, capsys):
     assert _tool().main(["--root", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a git repository" in err[0]
+
+
+def test_the_repositorys_own_results_name_their_commit_and_existing_dependencies():
+    tool = _tool()
+    results = tool.scan(ROOT)
+    assert results, "no provenance line anywhere in the docs"
+    missing = [r.page for r in results if r.state is tool.State.MISSING and r.page.startswith(tool.RESULTS + "/")]
+    assert missing == [], f"results pages without a provenance line: {missing}"
+    unknown = [f"{r.page}:{r.line} {r.commit}" for r in results if r.state is tool.State.UNKNOWN]
+    assert unknown == [], f"provenance lines naming a commit this history does not have: {unknown}"
+    absent = [f"{r.page}:{r.line} {dep}" for r in results for dep in r.depends if not (ROOT / dep).exists()]
+    assert absent == [], f"dependencies that are not in the repository: {absent}"
