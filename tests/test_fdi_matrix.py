@@ -16,6 +16,7 @@ from __future__ import annotations
 import pytest
 
 from scenarios.studies.isolation import CRITERION_H, Case, cases, detectability, matrix, run_case
+from tep_casadi import tags
 from tep_casadi.faults import FaultKind
 
 CLEAR = 4.0  # expected log-likelihood ratio at 0.5 h over the detection threshold: clearly isolable
@@ -40,7 +41,9 @@ def test_the_isolation_matrix_meets_the_criterion_where_the_model_says_it_can(tm
             clear |= {(r.tag, FaultKind.SENSOR_BIAS.value)}
         if r.drift_05 >= CLEAR * threshold:
             clear |= {(r.tag, FaultKind.SENSOR_DRIFT.value)}
-    assert len(clear) >= 20  # the model finds most transmitters' faults clearly isolable
+    # most transmitters' biases are clearly isolable by 0.5 h; a drift that reaches the
+    # criterion's size at 1 h is only halfway there at 0.5 h, below four times the threshold
+    assert len({t for t, kind in clear if kind == FaultKind.SENSOR_BIAS.value}) > len(tags.CONTINUOUS) // 2
     results = matrix(tmp_path, workers=2)
     assert len(results) == len(cases()) == 3 * (22 * 5 + 12)
     judged = [r for r in results if (r.tag, r.kind) in clear]
