@@ -5,11 +5,15 @@ Run after the campaigns (docs/benchmark.md, "Suite v2"):
     python docs/scripts/ladder_v2.py runs/v2
 
 It reads each configuration's summary.json and calls ``tep-asm compare``'s function on
-each neighbouring pair; nothing is recomputed from trajectories.
+each neighbouring pair; nothing is recomputed from trajectories. A third table names, for
+each row, the commit its campaign ran at (its manifest's) and the sha256 of its
+episodes.jsonl: a campaign re-run at that commit must give the same bytes.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import sys
 from pathlib import Path
 
@@ -40,6 +44,13 @@ def main(root: Path) -> None:
         lost = "--" if lp.get("mean_difference") is None else f"{lp['mean_difference']:+.1f} [{ci[0]:+.1f}, {ci[1]:+.1f}]"
         print(f"| {a} | {b} | {r['n']} | {r['b']} | {r['c']} | {r['delta']:+.3f} | [{r['ci95'][0]:+.3f}, "
               f"{r['ci95'][1]:+.3f}] | {r['mcnemar_p']:.3g} | {lost} |")
+    print()
+    print("| Configuration | campaign commit | episodes.jsonl sha256 |")
+    print("| --- | --- | --- |")
+    for c in present:
+        commit = json.loads((root / c / "manifest.json").read_text()).get("git_commit") or "-"
+        sha = hashlib.sha256((root / c / "episodes.jsonl").read_bytes()).hexdigest()
+        print(f"| {c} | `{commit[:12]}` | `{sha[:16]}` |")
 
 
 if __name__ == "__main__":
