@@ -97,3 +97,16 @@ def test_detection_of_a_biased_pressure_transmitter_by_the_bias_state_and_no_fla
     assert row.bias_delay_h is not None and row.bias_delay_h <= 0.05  # a few hundred kPa: the first scans
     assert row.bias_false_flag_scans == 0 and row.bias_scans_before_onset > 100
     assert row.residual_false_flag_rate == 0.0 and 0.0 < row.residual_raw_flag_rate < 0.15
+
+
+def test_detection_measures_the_size_of_a_stuck_valve_against_what_the_fault_layer_held():
+    """A valve that sticks and frees: the FDI's size is judged against the position the
+    fault layer captured at its onset (the study once looked it up under the suite's own
+    fault type and stopped there)."""
+    from scenarios.studies.detection import detect
+
+    sc = next(s for s in V2.scenarios if any(f.kind.value == "valve_stuck" and f.clear_h is not None for f in s.faults)
+              and not s.disturbances)
+    row = detect(sc, 1, 6.0)
+    assert row.fdi_delay_h is not None, row  # this valve's loop loses its level: the evidence is there
+    assert row.fdi_magnitude_error is not None and row.fdi_magnitude_error < 0.05, row

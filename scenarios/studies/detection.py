@@ -78,7 +78,7 @@ def _true_size(fault, sim) -> float:
 
     if fault.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT):
         return fault.magnitude
-    index = sim.faults.faults.index(fault)
+    index = sim.faults.faults.index(fault.fault())  # the suite's fault as the fault layer holds it
     return float(sim.held_values.get(index, float("nan")))
 
 
