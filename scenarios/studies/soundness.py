@@ -602,7 +602,7 @@ def studied_campaign(campaign_dir: Path) -> Campaign:
 def campaign_study(campaign: Path | Campaign, settings: Settings, workers: int = WORKERS) -> SoundnessResult:
     t0 = time.perf_counter()
     camp = campaign if isinstance(campaign, Campaign) else studied_campaign(campaign)
-    campaign_dir = camp.path
+    campaign_dir, cfg = camp.path, config(camp.config)
     expect = {e.key: json.loads(e.result.to_json()) for e in camp.episodes}
     with worker_pool(workers) as pool:
         instants = _capture(camp.suite, camp.config, pool, expect, settings.bias_tags, settings.fdi)
