@@ -6,7 +6,6 @@ exit for bad input, no finished episode lost, nothing that hangs."""
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import socket
