@@ -478,20 +478,21 @@ def _stray(root: Path) -> str:
     return "zz"
 
 
-def _body_a_directory(root: Path) -> str:
-    key = _entry(root, 3)
-    body = root / key[:2] / f"{key}.body"
-    body.unlink()
-    body.mkdir()
+def _a_directory(root: Path, n: int, suffix: str) -> str:
+    """An entry whose ``suffix`` file is replaced by a directory of that name."""
+    key = _entry(root, n)
+    part = root / key[:2] / f"{key}{suffix}"
+    part.unlink()
+    part.mkdir()
     return key
+
+
+def _body_a_directory(root: Path) -> str:
+    return _a_directory(root, 3, ".body")
 
 
 def _meta_a_directory(root: Path) -> str:
-    key = _entry(root, 4)
-    meta = root / key[:2] / f"{key}.json"
-    meta.unlink()
-    meta.mkdir()
-    return key
+    return _a_directory(root, 4, ".json")
 
 
 @pytest.mark.parametrize("damage", [_moved, _stray, _body_a_directory, _meta_a_directory])
