@@ -343,11 +343,7 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise plant_cli.BadInput(f"argument --workers: {args.workers} is not a positive count")
     check_workers(args.workers)
-    horizons = _numbers(args.horizons, "--horizons", positive=True)
-    bad = [h for h in horizons if h < SCAN_H or h > MAX_WHATIF_H]
-    if bad:
-        raise plant_cli.BadInput(f"argument --horizons: {bad[0]:g} h is outside one 36-s scan ({SCAN_H:g} h) to "
-                                 f"{MAX_WHATIF_H:g} h")
+    horizons = _study_horizons(args.horizons)
     floors = _numbers(args.floors, "--floors", positive=False)
     _temperature_floor(args.temperature_floor)
     if args.out:
