@@ -9,7 +9,7 @@ import threading
 import pytest
 
 from asm.llm.cache import MARKER, CacheMiss, CacheMode, Entry, ResponseStore, canonical_request, request_key
-from fake_provider import FakeProvider, Reply, anthropic_message, anthropic_text, openai_completion
+from fake_provider import FakeProvider, Reply, anthropic_message, anthropic_text, openai_completion, openai_error
 from llm_support import decision_text, request, supervisor
 
 
@@ -59,11 +59,43 @@ def test_replay_miss_is_an_error_naming_key_and_episode(tmp_path):
     assert len(key) == 64
 
 
-def test_errors_are_not_cached(tmp_path):
-    with FakeProvider([Reply(status=400, body={"type": "error", "error": {"type": "invalid_request_error",
-                                                                         "message": "no"}})]) as fp:
-        reply = supervisor("sonnet5-high", fp.url, tmp_path, CacheMode.RECORD).propose(request())
-    assert reply.fault is not None and list(tmp_path.glob("*/*")) == []
+def _faults(reply):
+    return (reply.fault.code, reply.fault.detail) if reply.fault is not None else None
+
+
+def test_a_recorded_error_replays_as_the_same_fault_and_recording_asks_again(tmp_path):
+    refusal = Reply(status=400, body={"type": "error", "error": {"type": "invalid_request_error", "message": "no"}})
+    with FakeProvider([refusal]) as fp:
+        recorded = supervisor("sonnet5-high", fp.url, tmp_path, CacheMode.RECORD, max_tokens=2000).propose(request())
+    assert recorded.fault is not None and recorded.fault.code == "provider_http_400"
+    assert [json.loads(p.read_text())["status"] for p in tmp_path.glob("*/*.json")] == [400]
+    # the server is gone: the replay meets the fault the recording held on, not a miss
+    replayed = supervisor("sonnet5-high", fp.url, tmp_path, CacheMode.REPLAY, max_tokens=2000).propose(request())
+    assert _faults(replayed) == _faults(recorded) and replayed.transcript == recorded.transcript
+    # recording again does not serve the stored failure: it asks, and the answer replaces it
+    with FakeProvider([Reply(body=anthropic_message([anthropic_text(decision_text())]))]) as fp2:
+        again = supervisor("sonnet5-high", fp2.url, tmp_path, CacheMode.RECORD, max_tokens=2000).propose(request())
+    assert len(fp2.seen) == 1 and again.fault is None
+    assert supervisor("sonnet5-high", fp2.url, tmp_path, CacheMode.REPLAY,
+                      max_tokens=2000).propose(request()).text == again.text
+
+
+def test_a_recorded_timeout_replays_as_the_same_timeout(tmp_path):
+    with FakeProvider(responder=lambda s: Reply(delay_s=2.0, body={})) as fp:
+        recorded = supervisor("glm-5.2", fp.url, tmp_path, CacheMode.RECORD, timeout_s=0.3,
+                              max_retries=1).propose(request())
+    assert recorded.fault is not None and recorded.fault.code == "provider_timeout" and len(fp.seen) == 2
+    replayed = supervisor("glm-5.2", fp.url, tmp_path, CacheMode.REPLAY, timeout_s=0.3).propose(request())
+    assert _faults(replayed) == _faults(recorded) and replayed.transcript == recorded.transcript
+
+
+def test_a_retry_that_succeeds_while_recording_replays_the_success(tmp_path):
+    with FakeProvider([openai_error(500, "busy", ("retry-after-ms", "5")),
+                       Reply(body=openai_completion(decision_text()))]) as fp:
+        recorded = supervisor("glm-5.2", fp.url, tmp_path, CacheMode.RECORD, max_retries=1).propose(request())
+    assert recorded.fault is None and len(fp.seen) == 2
+    replayed = supervisor("glm-5.2", fp.url, tmp_path, CacheMode.REPLAY).propose(request())
+    assert replayed.fault is None and replayed.text == recorded.text
 
 
 def test_off_mode_stores_nothing(tmp_path):

@@ -14,8 +14,14 @@ whole cache.
 
 It sits in the SDKs' HTTP stack as a transport, so the official SDK parses the replayed
 bytes exactly as it parsed the live ones. Modes: ``record`` (hit: stored bytes; miss: the
-network, and a 2xx response is stored), ``replay`` (hit or ``CacheMiss``; no network is
+network, and the response is stored), ``replay`` (hit or ``CacheMiss``; no network is
 touched), ``off`` (the network, nothing stored).
+
+A request that failed when recorded (an error status, a timeout, a connection lost) is
+stored too, as what happened: the recorded episode held on that fault, so its replay must
+meet the same fault, or it asks for a request the recording never made. Recording again
+does not serve a stored failure; it asks the provider again (the SDK's retry of the same
+request included), and a success replaces it.
 """
 
 from __future__ import annotations
@@ -66,6 +72,14 @@ class NotACache(TepAsmError):
 MARKER = ".tep-asm-response-cache"  # written at a cache's root with its first entry
 _KEY = re.compile(r"[0-9a-f]{64}")
 _SHARD = re.compile(r"[0-9a-f]{2}")
+
+
+# A failure below HTTP is stored as a body naming the httpx exception; only these are
+# replayed (raised again with the recorded message), so a stored entry never names code.
+TRANSPORT_FAILURE = "application/x-tep-asm-transport-failure"
+_REPLAYABLE: dict[str, type[httpx.TransportError]] = {
+    cls.__name__: cls for cls in (httpx.ConnectTimeout, httpx.ReadTimeout, httpx.WriteTimeout, httpx.PoolTimeout,
+                                  httpx.ConnectError, httpx.ReadError, httpx.WriteError, httpx.RemoteProtocolError)}
 
 
 def canonical_request(provider: str, path: str, body: bytes, replicate: int) -> str:
@@ -221,6 +235,20 @@ class ResponseStore:
         return Verification(whole, tuple(damaged), tuple(leftovers), repair)
 
 
+def _succeeded(status: int) -> bool:
+    return 200 <= status < 300
+
+
+def _transport_failure(body: bytes, request: httpx.Request) -> httpx.TransportError:
+    """The recorded failure below HTTP, raised again as the same httpx exception."""
+    try:
+        recorded = json.loads(body)
+        cls = _REPLAYABLE[recorded["exception"]]
+        return cls(str(recorded["message"]), request=request)
+    except (ValueError, KeyError, TypeError):
+        return httpx.RemoteProtocolError("a recorded transport failure that cannot be read", request=request)
+
+
 def _remove(path: Path) -> None:
     """An entry's file, or whatever stands in its place."""
     if path.is_dir() and not path.is_symlink():
@@ -288,9 +316,11 @@ class CachingTransport(httpx.BaseTransport):
                     print(f"cache: the entry for request key {key} is damaged ({exc}); fetching it again",
                           file=sys.stderr)
                 hit = None
-            if hit is not None:
+            if hit is not None and (self.mode is CacheMode.REPLAY or _succeeded(hit.status)):
                 with self._lock:
                     self.last = Exchange(key, True, hit.latency_s, hit.status)
+                if hit.content_type == TRANSPORT_FAILURE:
+                    raise _transport_failure(hit.body, request)
                 return httpx.Response(hit.status, headers={"content-type": hit.content_type}, content=hit.body,
                                       request=request)
         if self.mode is CacheMode.REPLAY:
@@ -299,13 +329,20 @@ class CachingTransport(httpx.BaseTransport):
                                       f"(provider {self.provider}, {endpoint}) in episode {self.episode or '?'}")
             raise self.miss
         t0 = time.perf_counter()
-        response = self.inner.handle_request(request)
-        raw = response.read()
+        try:
+            response = self.inner.handle_request(request)
+            raw = response.read()
+        except tuple(_REPLAYABLE.values()) as exc:
+            if self.mode is CacheMode.RECORD and self.store is not None:
+                body = json.dumps({"exception": type(exc).__name__, "message": str(exc)}, sort_keys=True).encode()
+                self.store.put(key, canonical, Entry(key, 0, TRANSPORT_FAILURE, body,
+                                                     round(time.perf_counter() - t0, 4)))
+            raise
         latency = round(time.perf_counter() - t0, 4)  # as stored, so a replay reports the same figure
         content_type = response.headers.get("content-type", "application/json")
         with self._lock:
             self.last = Exchange(key, False, latency, response.status_code)
-        if self.mode is CacheMode.RECORD and self.store is not None and 200 <= response.status_code < 300:
+        if self.mode is CacheMode.RECORD and self.store is not None:
             self.store.put(key, canonical, Entry(key, response.status_code, content_type, raw, latency))
         # the body is already decoded: drop the headers that describe the wire encoding
         headers = [(k, v) for k, v in response.headers.items()
