@@ -131,6 +131,7 @@ class SviMonitor:
         self.eta = np.ones(model.mean.size)
         self.fault = np.zeros(model.mean.size)  # filtered reconstruction, scaled units
         self._over = 0
+        self._f_since = np.zeros(model.mean.size)  # the raw reconstructions summed since the SPE went over
         self.finding: SviFinding | None = None
 
     def step(self, x: np.ndarray) -> SviFinding | None:
@@ -148,10 +149,13 @@ class SviMonitor:
         self.fault = f if first else lam * self.fault + (1 - lam) * f
         self.scan += 1
         self._over = self._over + 1 if self.spe > m.spe_limit else 0
+        self._f_since = self._f_since + f if self._over else np.zeros_like(f)
         if self.finding is None and self._over >= self.confirm_scans and np.any(m.eta_limit > 0):
             i = int(np.argmin(np.where(self._live, self.eta, np.inf)))
             if self.eta[i] < m.eta_limit[i]:
                 name = VARIABLES[i]
+                # the size: the mean raw reconstruction since the SPE went over its limit (the
+                # filtered one, started from zero before the fault, holds only 1 - lambda^k of it)
                 self.finding = SviFinding(name, i >= len(tags.CONTINUOUS), self.scan - self._over,
-                                          float(self.fault[i] * m.scale[i]))
+                                          float(self._f_since[i] / self._over * m.scale[i]))
         return self.finding

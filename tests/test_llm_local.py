@@ -49,7 +49,9 @@ def test_local_model_episode_records_and_replays_byte_identical(tmp_path, monkey
         pytest.skip("the local extra is not installed")
     from asm.llm.local import local_server
 
-    suite = tiny_suite(tmp_path / "suite.json", horizon_h=4.0)
+    # one invocation (at 2.0 h): the whole path runs once, and a slow CI machine is not
+    # kept ten minutes on a second one that exercises nothing new
+    suite = tiny_suite(tmp_path / "suite.json", horizon_h=2.1)
     suite.write_text(json.dumps({**json.loads(suite.read_text()),
                                  "scenarios": [s for s in json.loads(suite.read_text())["scenarios"] if s["id"] == "S1"]}))
     port = _free_port()

@@ -15,7 +15,8 @@ acts) to its horizon or its trip, and two detectors read the measured record onl
   to the first fault's tag and kind held, what it held first, the magnitude error when it
   holds the right one, and the scans it held anything before the first onset;
 * the data-driven comparator on the same record (``estimation.svi``, PCA with the sensor
-  validity index): the variable it isolates and when.
+  validity index, fitted to fault-free runs of the reference layer it watches): the
+  variable it isolates and when.
 
 This reads the scenario (its onsets), so it lives in the benchmark's report layer; the
 detectors themselves never see it.
@@ -84,7 +85,8 @@ def _true_size(fault, sim) -> float:
 
 def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = BIAS_TAGS,
            settings: FdiSettings | None = None) -> DetectionRow:
-    sim = simulator_for(scenario, seed, Regulatory.REFERENCE.configuration, horizon_h)
+    layer = Regulatory.REFERENCE.configuration
+    sim = simulator_for(scenario, seed, layer, horizon_h)
     source = EstimatedStart(sim, bias_tags)  # the operator's filter, restarted as in an episode if it breaks
     rec = sim.run(int(round(horizon_h / SCAN_H)), scenario.setpoints)
     fault_h = min((f.onset_h for f in scenario.faults), default=_first_onset_h(scenario))
@@ -101,7 +103,7 @@ def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = B
     if hits.size:
         first = report.names[int(np.flatnonzero(flagged[hits[0]])[0])]
     ests = []
-    fdi, pca = FdiEstimator(settings), svi.SviMonitor(_comparator())
+    fdi, pca = FdiEstimator(settings), svi.SviMonitor(_comparator(layer))  # fitted to the layer it watches
     first_fault = min(scenario.faults, key=lambda f: f.onset_h) if scenario.faults else None
     fdi_delay = fdi_first = fdi_err = svi_found = None
     fdi_before = 0
@@ -144,10 +146,10 @@ def detect(scenario, seed: int, horizon_h: float, bias_tags: tuple[str, ...] = B
         svi_delay_h=None if svi_found is None else round(svi_found[1], 4))
 
 
-def _comparator():
+def _comparator(configuration):
     from scenarios.studies.isolation import comparator
 
-    return comparator()
+    return comparator(configuration)
 
 
 def _detect_one(args):

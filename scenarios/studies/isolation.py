@@ -36,7 +36,7 @@ from tep_casadi.disturbances import STEP_H, IdvEvent, IdvSchedule
 from tep_casadi.faults import Fault, FaultKind, FaultSchedule
 from tep_casadi.files import atomic_write
 from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN, ClosedLoopSimulator, ScanRecord
-from tep_casadi.regulatory.controller import BASELINE
+from tep_casadi.regulatory.controller import BASELINE, Configuration
 
 ONSET_H = 2.0
 AFTER_H = 1.0
@@ -165,13 +165,16 @@ class _Readers:
             each(self)
 
 
-@lru_cache(maxsize=1)
-def comparator() -> svi.PcaModel:
-    """The data-driven model, fitted to fault-free baseline runs at the base case with
-    seeds no suite uses (measurement noise differs, the process is the same)."""
+@lru_cache(maxsize=2)
+def comparator(configuration: Configuration = BASELINE) -> svi.PcaModel:
+    """The data-driven model, fitted to fault-free runs at the base case under the
+    regulatory layer it will watch, with seeds no suite uses (measurement noise differs,
+    the process and its loops are the same). A PCA model is a model of one closed loop's
+    correlations: fitted under another layer, every sample of this one is off the model
+    and the largest loading difference is named as a fault at once."""
     records = []
     for seed in TRAINING_SEEDS:
-        sim = ClosedLoopSimulator(IdvSchedule(()), horizon_h=TRAINING_H + 0.1, configuration=BASELINE,
+        sim = ClosedLoopSimulator(IdvSchedule(()), horizon_h=TRAINING_H + 0.1, configuration=configuration,
                                   noise_seed=float(seed))
         rec = sim.run(int(round(TRAINING_H / SCAN_H)))
         ends = (rec.steps % STEPS_PER_SCAN) == 0
