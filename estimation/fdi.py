@@ -691,7 +691,8 @@ class FdiEstimator:
         P = ekf.prior_P
         S = H @ P @ H.T + np.diag(ekf.r_cont)
         K = np.linalg.solve(S, H @ P).T
-        # the readings' own dependence on each disturbance (whitened in ``signatures``)
+        # the readings' own dependence on each disturbance, raw (``signatures`` takes it through
+        # the whitened bias responses)
         dy = E._outputs_whole()(x, w_now)[1]  # rows [x, w], columns the 41 XMEAS
         direct = np.asarray(dy[E.NX:, E._CONT]).T  # (22, NW)
         self._sig = signatures(phi, K, H, S, gamma_u, self._window, process, held, direct)

@@ -119,8 +119,10 @@ def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gam
     # a drift's offset at lag l is l * SCAN_H (zero at onset, as the fault layer's ramp)
     drift = _ramp(bias)
     held = np.asarray(held, bool)
-    # the offsets a held disturbance puts on the readings, whitened, through the bias responses
-    offsets = Li @ np.where(held, direct, 0.0)
+    # the offsets a held disturbance puts on the readings, through the bias responses (which
+    # are whitened already: the raw offsets go in, or the reading is whitened twice and a
+    # feed valve's range, which moves its flow reading by itself, would barely move it)
+    offsets = np.where(held, direct, 0.0)
     d_step = np.where(held, step[:, :, m + nu:] + bias @ offsets, w[:, :, m + nu:])
     d_ramp = _ramp(d_step)
     linear = np.concatenate([bias, drift, valve, d_step, d_ramp], axis=2)

@@ -85,6 +85,34 @@ def test_the_bias_glr_of_a_pure_signature_is_its_energy():
     assert best.llr[j] == pytest.approx(b * b * sig.energy[lag, j], rel=1e-12)
 
 
+def test_a_held_disturbance_signature_is_the_innovations_of_the_filter_it_enters():
+    """A disturbance the filter does not estimate, held from onset, that enters the plant
+    (``process``) and moves readings by itself (``direct``, raw units): its signature
+    against the innovations of the filter's error recursion run scan by scan (gamma_l =
+    H e_l + direct, e_(l+1) = Phi (e_l - K gamma_l) + process, e_0 = process), whitened
+    once. Both parts count as they do in the plant, neither whitened twice."""
+    rng = np.random.default_rng(5)
+    n, m, nu, nw, window = 20, 6, 2, 3, 15
+    phi = np.eye(n) * 0.85 + rng.normal(size=(n, n)) * 0.02
+    K = rng.normal(size=(n, m)) * 0.05
+    H = rng.normal(size=(m, n)) * 0.3
+    S = np.diag(rng.uniform(0.01, 4.0, m))  # readings of very different noise, as the plant's
+    G = rng.normal(size=(n, nu)) * 0.3
+    process = rng.normal(size=(n, nw)) * 0.2
+    direct = np.zeros((m, nw))
+    direct[1, 0], direct[4, 2] = 9.0, -0.3  # two held disturbances that move a reading directly
+    held = np.array([True, True, True])
+    sig = signatures(phi, K, H, S, G, window, process, held, direct)
+    Li = np.linalg.inv(np.linalg.cholesky(S))
+    for j in range(nw):
+        e, seen = process[:, j].copy(), []
+        for _lag in range(window):
+            gamma = H @ e + direct[:, j]
+            seen.append(Li @ gamma)
+            e = phi @ (e - K @ gamma) + process[:, j]
+        assert np.allclose(sig.linear[:, :, 2 * m + nu + j], np.array(seen), rtol=1e-10, atol=1e-12), j
+
+
 def _run(faults=(), hours=3.0, seed=1, settings=None, idv=(), sims=None):
     sim = ClosedLoopSimulator(IdvSchedule(tuple(idv)), horizon_h=hours + 0.1, configuration=BASELINE,
                               noise_seed=float(seed), faults=FaultSchedule(tuple(faults)))
