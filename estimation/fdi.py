@@ -519,10 +519,17 @@ class FdiEstimator:
         return tuple(out)
 
     def _drift_rate(self, f: _Fault) -> float:
-        """A drift's rate per hour: the least-squares ramp from zero at onset through the
-        bias state's estimates since (the GLR's rate until they span 0.1 h)."""
-        fit = self._path_fit(f)
-        return f.size if fit is None else fit[1]
+        """A drift's rate per hour: the slope of the least-squares line through the bias
+        state's estimates since onset, its intercept free (the GLR's rate until they span
+        0.1 h). A ramp's onset is the GLR's least certain figure; a line forced through zero
+        at an onset placed late takes the offset already there as extra slope."""
+        hist = self._bias_hist.get(f.tag)
+        if hist is None or len(hist) < 10:
+            return f.size
+        t = np.array([h[0] for h in hist], float) * E.SCAN_H
+        b = np.array([h[1] for h in hist])
+        t = t - t.mean()
+        return float(t @ (b - b.mean()) / (t @ t))
 
     def _path_fit(self, f: _Fault) -> tuple[float, float, float] | None:
         """The bias-state path since the onset fitted both ways, in units of its standard
@@ -554,6 +561,30 @@ class FdiEstimator:
         if self._sig is None:
             self._refresh()
         return self._sig.energy.copy()
+
+    def signature_separability(self) -> tuple[np.ndarray, np.ndarray]:
+        """What of each instrument hypothesis's signature no single competitor explains,
+        lag by lag: (window, hypotheses) of its energy left after the best-fitting other
+        hypothesis with the same onset is taken out (E_i - max_c <s_i, s_c>^2 / E_c, every
+        hypothesis on another transmitter and every process change a competitor), and
+        (window, hypotheses) the index of that competitor, lag by lag. A fault
+        of size b has the expected log-likelihood ratio b^2 E_sep over its best rival: it is
+        isolable in that time only if that clears the detection threshold, whatever its
+        energy alone (a flow transmitter under flow control and its supply pressure, for
+        one, differ only by the plant's slow response to the flow)."""
+        if self._sig is None:
+            self._refresh()
+        lin = self._sig.linear  # (M, m, H)
+        gram = np.cumsum(np.einsum("lmi,lmj->lij", lin, lin), axis=0)  # (M, H, H)
+        energy = np.maximum(np.diagonal(gram, axis1=1, axis2=2), 1e-300)  # (M, H)
+        explained = gram * gram / energy[:, None, :]  # <s_i, s_c>^2 / E_c
+        # a stuck valve is no rival here: it has no free size, its signature is the response
+        # to whatever its command does after onset, unknown before the fault
+        rival = (self._who[:, None] != self._who[None, :]) & (self._kind_code != 2)[None, :]
+        explained = np.where(rival[None], explained, 0.0)
+        best = np.argmax(explained, axis=2)  # (M, H)
+        left = energy - np.take_along_axis(explained, best[:, :, None], axis=2)[:, :, 0]
+        return np.maximum(left, 0.0), best
 
     def process_changes(self) -> tuple[ProcessChange, ...]:
         """The changes of the process the filter has taken in (each channel estimated

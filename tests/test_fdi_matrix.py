@@ -4,9 +4,10 @@ and isolation"): every continuous XMEAS with a bias of each sign, a drift of eac
 drift) and a freeze, every XMV stuck, at the base case and under IDV 1 and IDV 4.
 
 What is asserted is what the model says must hold, not a count read off a run: a fault
-whose expected log-likelihood ratio after 0.5 h (its signature's energy times its size
-squared, from the filter's own Jacobians at 2 h) is at least four times the detection
-threshold is clearly isolable, and those are isolated to the right tag and kind within
+whose expected log-likelihood ratio after 0.5 h over its best rival (the part of its
+signature's energy, times its size squared, that no single other transmitter's fault or
+process change explains, from the filter's own Jacobians at 2 h) is at least four times
+the detection threshold is clearly isolable, and those are isolated to the right tag and kind within
 0.5 h in at least 95 % of cases; every freeze is isolated within 0.1 h at the reading it
 froze at. The full matrix is the slow tier's (a few minutes on two workers); the fast tier
 runs one case of each kind."""
@@ -36,10 +37,10 @@ def test_one_case_of_each_kind_is_isolated_in_time(case):
 def test_the_isolation_matrix_meets_the_criterion_where_the_model_says_it_can(tmp_path):
     threshold, rows = detectability()
     clear = set()
-    for r in rows:
-        if r.bias_05 >= CLEAR * threshold:
+    for r in rows:  # what it has over its best rival, which isolation needs, not its energy alone
+        if r.bias_05_separable >= CLEAR * threshold:
             clear |= {(r.tag, FaultKind.SENSOR_BIAS.value)}
-        if r.drift_05 >= CLEAR * threshold:
+        if r.drift_1_separable >= CLEAR * threshold and r.drift_05 >= CLEAR * threshold:
             clear |= {(r.tag, FaultKind.SENSOR_DRIFT.value)}
     # most transmitters' biases are clearly isolable by 0.5 h; a drift that reaches the
     # criterion's size at 1 h is only halfway there at 0.5 h, below four times the threshold

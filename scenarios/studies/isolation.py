@@ -402,13 +402,20 @@ class DetectabilityRow:
     """What the model says of one transmitter before any fault is injected: the expected
     log-likelihood ratio (the GLR's noncentrality, the signature's energy times the size
     squared) of a criterion-size bias after 0.1 h and 0.5 h, and of a criterion-size drift
-    after 0.5 h and 1 h, against the detection threshold."""
+    after 0.5 h and 1 h, against the detection threshold; and the part of it that no single
+    competitor explains (``FdiEstimator.signature_separability``: what it has over its best
+    rival, which isolation needs) at 0.5 h for the bias and 1 h for the drift, with that
+    rival."""
 
     tag: str
     bias_01: float
     bias_05: float
     drift_05: float
     drift_1: float
+    bias_05_separable: float
+    bias_rival: str
+    drift_1_separable: float
+    drift_rival: str
 
 
 def detectability(settings: FdiSettings | None = None, idv: int = 0) -> tuple[float, list[DetectabilityRow]]:
@@ -419,21 +426,33 @@ def detectability(settings: FdiSettings | None = None, idv: int = 0) -> tuple[fl
     rec = sim.run(int(round(ONSET_H / SCAN_H)))
     fdi.filter_record(rec.steps, rec.y, rec.xmv, sim.plant.gas_due, sim.plant.product_due, rec.diagnostics)
     energy = fdi.signature_energy()
+    separable, rivals = fdi.signature_separability()
     m = len(tags.CONTINUOUS)
     lag = lambda h: int(round(h / SCAN_H)) - 1  # noqa: E731
+
+    def rival(h: float, i: int) -> str:
+        j = int(rivals[lag(h), i])
+        return f"{fdi._tag[j]} {fdi._kind[j].value if fdi._kind[j] is not None else fdi._shape[j]}"
+
     rows = []
     for j, t in enumerate(tags.CONTINUOUS):
         b = (CRITERION_SIGMAS * NOISE[t]) ** 2
         rows.append(DetectabilityRow(t, b * energy[lag(0.1), j], b * energy[lag(0.5), j],
-                                     b * energy[lag(0.5), m + j], b * energy[lag(1.0), m + j]))
+                                     b * energy[lag(0.5), m + j], b * energy[lag(1.0), m + j],
+                                     b * separable[lag(0.5), j], rival(0.5, j),
+                                     b * separable[lag(1.0), m + j], rival(1.0, m + j)))
     return fdi.settings.llr_threshold(), rows
 
 
 def detectability_table(threshold: float, rows: list[DetectabilityRow]) -> str:
     mark = lambda v: f"{v:.1f}" if v >= threshold else f"**{v:.1f}**"  # noqa: E731
     lines = [f"Expected log-likelihood ratio of a criterion-size fault (bold: below the detection threshold "
-             f"{threshold:.1f})", "",
-             "| tag | bias, 0.1 h | bias, 0.5 h | drift, 0.5 h | drift, 1 h |", "| --- | --- | --- | --- | --- |"]
-    lines += [f"| {r.tag} | {mark(r.bias_01)} | {mark(r.bias_05)} | {mark(r.drift_05)} | {mark(r.drift_1)} |"
+             f"{threshold:.1f}); \"over its best rival\": the part no single other transmitter's fault or "
+             "process change explains, which isolation needs", "",
+             "| tag | bias, 0.1 h | bias, 0.5 h | drift, 0.5 h | drift, 1 h | bias 0.5 h over its best rival | "
+             "that rival | drift 1 h over its best rival | that rival |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {r.tag} | {mark(r.bias_01)} | {mark(r.bias_05)} | {mark(r.drift_05)} | {mark(r.drift_1)} | "
+              f"{mark(r.bias_05_separable)} | {r.bias_rival} | {mark(r.drift_1_separable)} | {r.drift_rival} |"
               for r in rows]
     return "\n".join(lines) + "\n"
