@@ -234,6 +234,31 @@ def test_a_fault_free_run_isolates_nothing():
     assert not [iso for _t, iso in timeline if iso]
 
 
+def test_what_a_hypothesis_has_over_its_best_rival_is_its_energy_less_that_rivals_projection():
+    """``signature_separability`` against its definition, hypothesis by hypothesis: the
+    energy left after projecting out the rival it names, which is the one of all allowed
+    rivals (another instrument's bias or drift, a process step or ramp; no stuck valve) that
+    explains most. And the physics it must show: a flow transmitter under flow control has
+    for its best rival its own supply (the feed valve's range, which moves that reading by
+    itself)."""
+    fdi, _timeline, _rec = _run((), hours=2.0, seed=1)
+    sep, rivals = fdi.signature_separability()
+    lin = fdi._sig.linear
+    lag = 49  # 0.5 h
+    s = lin[: lag + 1].reshape(-1, lin.shape[2])
+    energy = np.einsum("ki,ki->i", s, s)
+    instruments = np.flatnonzero(fdi._kind_code == 1)
+    for i in instruments:
+        allowed = np.flatnonzero((fdi._who != fdi._who[i]) & (fdi._kind_code != 2))
+        explained = (s[:, i] @ s[:, allowed]) ** 2 / energy[allowed]
+        named = int(np.flatnonzero(allowed == rivals[lag, i])[0])  # some channels' ramps tie exactly
+        assert explained[named] == pytest.approx(explained.max(), rel=1e-9)
+        assert sep[lag, i] == pytest.approx(energy[i] - explained.max(), rel=1e-9, abs=1e-12)
+        assert 0.0 <= sep[lag, i] <= energy[i] * (1 + 1e-12)
+    for tag, supply in (("d_feed", "walk_d_feed_valve_range"), ("e_feed", "walk_e_feed_valve_range")):
+        assert fdi._tag[rivals[lag, tags.CONTINUOUS.index(tag)]] == supply
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"false_alarm_per_scan": -0.1}, "false_alarm_per_scan"),
     ({"false_alarm_per_scan": 1.5}, "false_alarm_per_scan"),
