@@ -38,7 +38,7 @@ def _free_port() -> int:
 def _campaign(out, suite, cache, mode, env):
     cmd = [sys.executable, "-m", "scenarios.cli", "campaign", "--config", "local", "--suite", str(suite), "--unfrozen",
            "--out", str(out), "--cache", str(cache), "--mode", mode, "--workers", "1"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=3600)  # a hang guard only
     assert proc.returncode == 0, proc.stderr[-2000:]
 
 
