@@ -6,7 +6,8 @@ scan it tests, on the filter's own innovations (``estimation.glr``: Willsky and 
 GLR, signatures from the model's Jacobians), a bias and a drift on each of the 22
 continuous XMEAS and a stuck position on each of the 12 XMVs, against no fault and
 against a change of the process itself (a step or a ramp of each of the model's
-disturbance signals); and it tests each continuous reading for a freeze (a variance test
+disturbance signals, or a walk of one faster than the filter lets it move, up to the
+pace of its kernel process: a random variation); and it tests each continuous reading for a freeze (a variance test
 against the model's measurement-noise law: a live transmitter carries its noise, a frozen
 one repeats itself). Every hypothesis keeps its evidence (``evidence``): the
 log-likelihood ratio against no fault at its best onset, the onset and the fitted size.
@@ -63,6 +64,8 @@ NW = len(tags.DISTURBANCE_SIGNALS)
 # disturbance signals the filter estimates (a state each) and their position among the states
 _ESTIMATED_W = {spec.signal: i for i, spec in enumerate(E.ESTIMATED_DISTURBANCES)}
 _NOISE_STD = np.array([k.XMEAS_NOISE_STD[tags.XMEAS.index(t)] for t in tags.CONTINUOUS])
+# each disturbance channel's step variance per scan when its kernel process is on
+_KERNEL_WALK_VAR = np.array([E.kernel_walk_std_per_sqrt_h(s) ** 2 * E.SCAN_H for s in tags.DISTURBANCE_SIGNALS.names])
 # A de-weighted (frozen) transmitter's variance is its noise variance times this: its gain
 # in the filter is then below 1e-10 of a sound one's.
 DEWEIGHT = 1e12
@@ -262,8 +265,8 @@ class ProcessChange:
     by the step), so that the change is not read as an instrument fault later."""
 
     signal: str
-    shape: str  # "step" | "ramp"
-    size: float  # the step, or the ramp's rate per hour, in the signal's unit
+    shape: str  # "step" | "ramp" | "walk"
+    size: float  # the step, the ramp's rate per hour, or a walk's spread over the window, in the signal's unit
     onset_scan: int
     isolated_scan: int
 
@@ -302,7 +305,7 @@ class _FaultAwareEKF(E.PlantEKF):
         self.config = config
         for name in config.moving:  # a channel found moving walks at least at its process's pace
             i = self.channels.index(name)
-            q = max(self._q_d[i], E._walk_model(name).walk_std_per_sqrt_h ** 2 * E.SCAN_H)
+            q = max(self._q_d[i], E.kernel_walk_std_per_sqrt_h(name) ** 2 * E.SCAN_H)
             self._q_d[i] = q
             self._q[E.NX + i] = q
         self._deweight = np.array([tags.CONTINUOUS.index(t) for t in config.deweighted], dtype=int)
@@ -383,7 +386,8 @@ def _resumed(config: _Config, s: np.ndarray, P: np.ndarray, step: int, old: _Con
         spec = E.disturbance_model(c.signal)
         base = tags.DISTURBANCE_SIGNALS[c.signal].base_value
         step_size = c.size if c.shape == "step" else 0.0
-        chan_init[c.signal] = (base + step_size, max(abs(step_size), spec.initial_std))
+        spread = 0.0 if c.shape == "ramp" else abs(c.size)  # a walk: where it went is unknown by its spread
+        chan_init[c.signal] = (base + step_size, max(spread, spec.initial_std))
     ekf = _FaultAwareEKF(config)
     before = {lab: i for i, lab in enumerate(_labels(old))}
     after = _labels(config)
@@ -480,11 +484,12 @@ class FdiEstimator:
         for j, t in enumerate(tags.XMV.names):
             kinds.append(FaultKind.VALVE_STUCK), names.append(t), shapes.append(""), who.append(NC + j)
             allowed.append(j in self._valve_idx)
-        for shape in ("step", "ramp"):
+        for shape in ("step", "ramp", "walk"):  # the bank's order; walks last, not in its linear signatures
             for j, t in enumerate(tags.DISTURBANCE_SIGNALS.names):
                 kinds.append(None), names.append(t), shapes.append(shape), who.append(NC + NU + j)
                 allowed.append(True)
         self._kind, self._tag, self._shape = tuple(kinds), tuple(names), tuple(shapes)
+        self._n_linear = len(kinds) - NW  # the bank's linear hypotheses; the walks after them
         self._kind_code = np.array([3 if k is None else 2 if k.on_valve else 1 for k in kinds])
         self._who = np.array(who)
         self._n_who = NC + NU + NW
@@ -580,7 +585,8 @@ class FdiEstimator:
         explained = gram * gram / energy[:, None, :]  # <s_i, s_c>^2 / E_c
         # a stuck valve is no rival here: it has no free size, its signature is the response
         # to whatever its command does after onset, unknown before the fault
-        rival = (self._who[:, None] != self._who[None, :]) & (self._kind_code != 2)[None, :]
+        who, code = self._who[: lin.shape[2]], self._kind_code[: lin.shape[2]]
+        rival = (who[:, None] != who[None, :]) & (code != 2)[None, :]
         explained = np.where(rival[None], explained, 0.0)
         best = np.argmax(explained, axis=2)  # (M, H)
         left = energy - np.take_along_axis(explained, best[:, :, None], axis=2)[:, :, 0]
@@ -726,7 +732,13 @@ class FdiEstimator:
         # the whitened bias responses)
         dy = E._outputs_whole()(x, w_now)[1]  # rows [x, w], columns the 41 XMEAS
         direct = np.asarray(dy[E.NX:, E._CONT]).T  # (22, NW)
-        self._sig = signatures(phi, K, H, S, gamma_u, self._window, process, held, direct)
+        # what each channel's kernel process can do beyond the walk the filter already
+        # allows it: the competitor of a random variation (``GlrBank.walks``)
+        allowed_var = np.zeros(NW)
+        for i, name in enumerate(ekf.channels):
+            allowed_var[tags.DISTURBANCE_SIGNALS.index(name)] = ekf._q_d[i]
+        walk_var = np.maximum(_KERNEL_WALK_VAR - allowed_var, 0.0)
+        self._sig = signatures(phi, K, H, S, gamma_u, self._window, process, held, direct, walk_var)
         self._bank.replay(self._sig)
         self._since_refresh = 0
 
@@ -762,8 +774,8 @@ class FdiEstimator:
             if want != config:
                 ekf = _resumed(want, ekf.filter.x, ekf.filter.P, ekf.step, config, self._faults, self._changes)
                 config = want
-            for c in self._changes:  # a step of a channel the filter estimates: widen its spread at onset
-                if c.onset_scan == scan_no and c.shape == "step" and c.signal in _ESTIMATED_W:
+            for c in self._changes:  # a step or walk of a channel the filter estimates: widen its spread at onset
+                if c.onset_scan == scan_no and c.shape in ("step", "walk") and c.signal in _ESTIMATED_W:
                     i = E.NX + config.channels.index(c.signal)
                     ekf.filter.P[i, i] += c.size * c.size
             good, good_step = ekf.filter.x, ekf.step
@@ -849,13 +861,22 @@ class FdiEstimator:
             return
         # every hypothesis at once, in the bank's order (bias, drift, stuck valve, process
         # step, process ramp), masked to the instruments doubted and not held
-        llr = np.concatenate([b.llr for b in bests])
-        lag = np.concatenate([b.lag for b in bests])
-        size = np.concatenate([b.size for b in bests])
+        no_walk = (np.full(NW, -np.inf), np.zeros(NW, int), np.zeros(NW))
+        llr = np.concatenate([b.llr for b in bests] + [no_walk[0]])
+        lag = np.concatenate([b.lag for b in bests] + [no_walk[1]])
+        size = np.concatenate([b.size for b in bests] + [no_walk[2]])
         allowed = self._allowed.copy()
         for f in self._faults:
             allowed[self._who == self._who_of[(f.tag, f.kind.on_valve)]] = False
         score = np.where(allowed, llr, -np.inf)
+        if score.max() >= self._lambda:
+            # something is detected: a channel's random walk competes too (only then: it
+            # matters only against a hypothesis past the threshold, and costs a window's
+            # triangular product per channel)
+            walk = self._bank.walks(self._sig)
+            k0 = self._n_linear
+            llr[k0:], lag[k0:], size[k0:] = walk.llr, walk.lag, walk.size
+            score = np.where(allowed, llr, -np.inf)
         i = int(np.argmax(score))
         conf = self._leads(score, lag, i, now)
         who = int(self._who[i])
@@ -900,10 +921,11 @@ class FdiEstimator:
 
         * detection: its log-likelihood ratio reaches the threshold;
         * isolation: the competitors are every hypothesis on another instrument and a
-          step or a ramp of each of the model's disturbance channels (a change of the
-          process itself); under equal prior odds and the GLR's maximized likelihoods,
-          this instrument or channel (its kinds together) must be the isolation odds
-          times likelier than all of them together and no fault;
+          step, a ramp or a faster walk of each of the model's disturbance channels (a
+          change of the process itself); under equal prior odds and the GLR's maximized
+          likelihoods, this instrument (its kinds together) must be the isolation odds
+          times likelier than all of them together and no fault, a channel the odds
+          times likelier than every instrument and no fault;
         * fit: it explains what it claims; the innovations' energy left after fitting it
           is the noise's (a chi-square of m (L + 1) degrees of freedom, within the normal
           z of FIT_Z), or, where a large fault's linearized signature leaves more, the fit
@@ -919,7 +941,14 @@ class FdiEstimator:
         mass = np.bincount(self._who, weights=np.exp(half - top), minlength=self._n_who)  # each instrument's
         who = int(self._who[i])
         log_mine = top + float(np.log(mass[who]))
-        log_rest = top + float(np.log(max(np.exp(-top) + mass.sum() - mass[who], 1e-300)))
+        rest = mass.sum() - mass[who]
+        if self._kind[i] is None:
+            # a change of the process is taken in on every channel the tests cannot tell
+            # from it (``_decide``): it must beat the instruments and no fault, not the
+            # channels that enter the plant where it does (a disturbance's walk and its
+            # step channel, a cooling valve's range and its water's temperature)
+            rest = float(mass[: NC + NU].sum())
+        log_rest = top + float(np.log(max(np.exp(-top) + rest, 1e-300)))
         if log_mine - log_rest < self._margin / 2.0:
             return None
         e2, dof = self._bank.energy_since(int(lag[i])), NC * (int(lag[i]) + 1)

@@ -48,6 +48,11 @@ from scipy.linalg import solve_triangular
 from estimation.ekf import SCAN_H
 
 
+# The intensities a walk is tested at: its largest (the kernel's process less the filter's
+# own walk) down to a millionth of it, three to a decade.
+WALK_GRID = 10.0 ** (-np.arange(19) / 3.0)
+
+
 @dataclass(frozen=True)
 class Signatures:
     """Whitened innovation signatures of every hypothesis for lags 0..M-1 (M = window).
@@ -66,6 +71,11 @@ class Signatures:
     energy: np.ndarray
     valve_gram_lower: np.ndarray
     valve_gram_diag: np.ndarray
+    # each disturbance channel's walk beyond the filter's own, at most ``walk_var`` per
+    # scan (0: none), and the Gram of its step responses from each pair of onsets (lag
+    # coordinates, both triangles: G[a, b] = sum_(s <= min(a, b)) V_(a-s) . V_(b-s))
+    walk_var: np.ndarray  # (nw,)
+    walk_gram: np.ndarray  # (nw, M, M), zero for a channel with no walk to test
 
     @property
     def window(self) -> int:
@@ -84,7 +94,8 @@ def _ramp(step: np.ndarray) -> np.ndarray:
 
 
 def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gamma_u: np.ndarray,
-               window: int, process: np.ndarray, held: np.ndarray, direct: np.ndarray) -> Signatures:
+               window: int, process: np.ndarray, held: np.ndarray, direct: np.ndarray,
+               walk_var: np.ndarray | None = None) -> Signatures:
     """The signatures of the filter (Phi, K, H, S), the scan's input matrix Gamma (n, nu)
     and the process disturbances' directions ``process`` (n, nw).
 
@@ -96,7 +107,8 @@ def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gam
     one jump of that state (its column is Phi's) and a ramp a jump every scan. ``direct``
     (m, nw): the readings' own dependence on each disturbance (a held one moves them like
     a set of sensor offsets as well as through the plant; unused for the estimated ones,
-    whose effect on the readings is in H)."""
+    whose effect on the readings is in H). ``walk_var`` (nw,): the variance per scan of
+    each channel's walk beyond the filter's own, for ``GlrBank.walks`` (None: none)."""
     m, nu, nw = H.shape[0], gamma_u.shape[1], process.shape[1]
     # L^-1 once, by a triangular solve; then every whitening is one small product (the
     # factor of a 22 x 22 covariance is well conditioned)
@@ -132,8 +144,23 @@ def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gam
     for a in range(1, window):  # G[a, b] = V_a . V_b + G[a-1, b-1]
         gram[:, a, 1:] += gram[:, a - 1, :-1]
     diag = np.ascontiguousarray(np.diagonal(gram, axis1=1, axis2=2).T)
+    walk_var = np.zeros(nw) if walk_var is None else np.asarray(walk_var, float)
     return Signatures(Li, np.ascontiguousarray(linear), np.ascontiguousarray(linear.transpose(1, 0, 2).reshape(m, -1)),
-                      energy, gram * _strictly_lower(window), diag)
+                      energy, gram * _strictly_lower(window), diag, walk_var, _walk_gram(d_step, walk_var))
+
+
+def _walk_gram(d_step: np.ndarray, walk_var: np.ndarray) -> np.ndarray:
+    """The Gram of each channel's step responses (M, m, nw) from each pair of onsets, for
+    the channels with a walk to test (the stuck valve's recursion, both triangles)."""
+    window, _m, nw = d_step.shape
+    out = np.zeros((nw, window, window))
+    for j in np.flatnonzero(walk_var > 0.0):
+        v = d_step[:, :, j]
+        g = v @ v.T
+        for a in range(1, window):  # G[a, b] = V_a . V_b + G[a-1, b-1]
+            g[a, 1:] += g[a - 1, :-1]
+        out[j] = g
+    return out
 
 
 @lru_cache(maxsize=4)
@@ -171,6 +198,7 @@ class GlrBank:
         self._eps = np.zeros((window, m))  # whitened innovations, newest first
         self._e2 = np.zeros(window)  # the innovations' energy since each onset
         self._valve: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._walk_eig: tuple[Signatures, int, np.ndarray, np.ndarray] | None = None  # per signatures and onsets seen
 
     def reset(self) -> None:
         """Forget every onset (after the filter changed: earlier innovations belong to
@@ -240,6 +268,43 @@ class GlrBank:
         w0 = 2 * m + nu
         cut = lambda lo, hi: Best(best.llr[lo:hi], best.lag[lo:hi], best.size[lo:hi])  # noqa: E731
         return cut(0, m), cut(m, 2 * m), cut(2 * m, w0), cut(w0, w0 + nw), cut(w0 + nw, w0 + 2 * nw)
+
+    def walks(self, sig: Signatures) -> Best:
+        """Each disturbance channel walking faster than the filter lets it, at an unknown
+        intensity q up to ``walk_var`` per scan beyond the filter's own: twice the log of
+        the window's likelihood ratio against no fault, maximized over q (as the GLR
+        maximizes a bias over its size). A walk is a step of N(0, q) at every scan, so the
+        whitened innovations r are N(0, I + q A A^T), A's columns the channel's step
+        responses from each onset; with G = A^T A = U diag(lambda) U^T and c = U^T A^T r
+        (A^T r: the step correlations the bank keeps), Woodbury's identity gives
+        2 ln LR(q) = sum_i c_i^2 q / (1 + q lambda_i) - ln(1 + q lambda_i), zero at q = 0,
+        evaluated over ``WALK_GRID`` intensities down from the largest. A random variation
+        faster than the filter's walk leaves innovations that no single step or ramp
+        explains and a fault's signature can mimic (a loop's valve that seems not to act
+        while what it acts against moves as fast): this is their competitor. Its lag is the
+        oldest onset seen (a walk runs over the whole window), its size the walk's spread
+        over the window at the best q."""
+        n, m, nu, nw = self.scans, self.m, self.nu, self.nw
+        llr = np.full(nw, -np.inf)
+        size = np.zeros(nw)
+        if n == 0:
+            return Best(llr, np.zeros(nw, int), size)
+        live = np.flatnonzero(sig.walk_var > 0.0)
+        if self._walk_eig is None or self._walk_eig[0] is not sig or self._walk_eig[1] != n:
+            lam, vec = np.linalg.eigh(sig.walk_gram[live][:, :n, :n])  # n onsets seen: G's leading block
+            self._walk_eig = (sig, n, np.maximum(lam, 0.0), vec)
+        _sig, _n, lam, vec = self._walk_eig
+        w0 = 2 * m + nu
+        b = self._d[:n, w0 + live].T  # (live, n): step correlations from each onset
+        c2 = np.einsum("jab,ja->jb", vec, b) ** 2
+        q = sig.walk_var[live][:, None] * WALK_GRID[None, :]  # (live, K)
+        ql = q[:, :, None] * lam[:, None, :]  # (live, K, n)
+        val = (c2[:, None, :] * q[:, :, None] / (1.0 + ql) - np.log1p(ql)).sum(axis=2)
+        best = np.argmax(val, axis=1)
+        top = val[np.arange(live.size), best]
+        llr[live] = np.maximum(top, 0.0)
+        size[live] = np.sqrt(np.where(top > 0.0, q[np.arange(live.size), best], 0.0) * n)
+        return Best(llr, np.full(nw, n - 1), size)
 
     def freed(self, sig: Signatures, valve: int, held: float) -> tuple[float, int]:
         """A valve the filter holds at ``held`` has been following its command since some

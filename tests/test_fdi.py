@@ -113,6 +113,63 @@ def test_a_held_disturbance_signature_is_the_innovations_of_the_filter_it_enters
         assert np.allclose(sig.linear[:, :, 2 * m + nu + j], np.array(seen), rtol=1e-10, atol=1e-12), j
 
 
+@pytest.mark.parametrize("scans", [7, 15, 23])  # fewer onsets than the window, as many, more
+def test_the_walk_competitor_is_the_likelihood_of_the_innovations_under_that_walk(scans):
+    """``GlrBank.walks`` against the Gaussian densities themselves: the whitened
+    innovations of the last n scans, stacked, are N(0, I) under no fault and
+    N(0, I + q A A^T) under a walk of q per scan on a channel (A's columns its step
+    responses from each onset); twice the log ratio of the two densities, computed densely
+    at every intensity of the grid and maximized (0 where no walk does better than none),
+    is what the bank gives from its running correlations, with the walk's spread at that
+    intensity. A channel given no walk is not a competitor."""
+    from estimation.glr import WALK_GRID
+    rng = np.random.default_rng(11)
+    n, m, nu, nw, window = 20, 6, 2, 3, 15
+    phi = np.eye(n) * 0.85 + rng.normal(size=(n, n)) * 0.02
+    K = rng.normal(size=(n, m)) * 0.05
+    H = rng.normal(size=(m, n)) * 0.3
+    S = np.diag(rng.uniform(0.01, 4.0, m))
+    G = rng.normal(size=(n, nu)) * 0.3
+    process = rng.normal(size=(n, nw)) * 0.2
+    direct = np.zeros((m, nw))
+    direct[2, 1] = 3.0
+    q_max = np.array([0.7, 40.0, 0.0])
+    sig = signatures(phi, K, H, S, G, window, process, np.array([True, True, False]), direct, walk_var=q_max)
+    bank = GlrBank(m, nu, nw, window)
+    seen = min(scans, window)
+    # innovations with a walk of the first channel in them, faster than the fastest tested
+    steps = rng.normal(size=scans) * np.sqrt(q_max[0]) * 3.0  # a step of the walk at every scan
+    resp = sig.linear[:, :, 2 * m + nu]
+    eps = rng.normal(size=(scans, m))
+    for t in range(scans):
+        eps[t] += sum(steps[a] * resp[t - a] for a in range(max(0, t - window + 1), t + 1))
+    for i in range(scans):
+        bank.step(sig, eps[i], np.zeros(nu))
+    got = bank.walks(sig)
+    r = eps[::-1][:seen].reshape(-1)  # newest first: the scan t ago at rows t*m .. t*m + m
+    for j in range(nw):
+        if q_max[j] == 0.0:
+            assert got.llr[j] == -np.inf
+            continue
+        step = sig.linear[:, :, 2 * m + nu + j]  # (M, m) step response by lag
+        A = np.zeros((seen * m, seen))
+        for a in range(seen):  # onset a scans ago: the scan t <= a ago sees lag a - t
+            for t in range(a + 1):
+                A[t * m:(t + 1) * m, a] = step[a - t]
+        dense = []
+        for q in q_max[j] * WALK_GRID:
+            cov = np.eye(seen * m) + q * A @ A.T
+            sign, logdet = np.linalg.slogdet(cov)
+            assert sign > 0
+            dense.append(float(r @ r - r @ np.linalg.solve(cov, r) - logdet))
+        k_best = int(np.argmax(dense))
+        assert got.llr[j] == pytest.approx(max(dense[k_best], 0.0), rel=1e-9, abs=1e-9)
+        if dense[k_best] > 0:
+            assert got.size[j] == pytest.approx(np.sqrt(q_max[j] * WALK_GRID[k_best] * seen), rel=1e-12)
+        assert got.lag[j] == seen - 1
+    assert got.llr[0] > 10.0  # the walk that drives the innovations is found
+
+
 def _run(faults=(), hours=3.0, seed=1, settings=None, idv=(), sims=None):
     sim = ClosedLoopSimulator(IdvSchedule(tuple(idv)), horizon_h=hours + 0.1, configuration=BASELINE,
                               noise_seed=float(seed), faults=FaultSchedule(tuple(faults)))
@@ -247,9 +304,10 @@ def test_what_a_hypothesis_has_over_its_best_rival_is_its_energy_less_that_rival
     lag = 49  # 0.5 h
     s = lin[: lag + 1].reshape(-1, lin.shape[2])
     energy = np.einsum("ki,ki->i", s, s)
-    instruments = np.flatnonzero(fdi._kind_code == 1)
+    who, code = fdi._who[: lin.shape[2]], fdi._kind_code[: lin.shape[2]]  # the walks are not linear signatures
+    instruments = np.flatnonzero(code == 1)
     for i in instruments:
-        allowed = np.flatnonzero((fdi._who != fdi._who[i]) & (fdi._kind_code != 2))
+        allowed = np.flatnonzero((who != who[i]) & (code != 2))
         explained = (s[:, i] @ s[:, allowed]) ** 2 / energy[allowed]
         named = int(np.flatnonzero(allowed == rivals[lag, i])[0])  # some channels' ramps tie exactly
         assert explained[named] == pytest.approx(explained.max(), rel=1e-9)
