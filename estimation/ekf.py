@@ -78,12 +78,6 @@ ESTIMATED_DISTURBANCES: tuple[EstimatedDisturbance, ...] = (
 _DISTURBANCE_NAMES = tuple(spec.signal for spec in ESTIMATED_DISTURBANCES)
 
 
-def kernel_walk_std_per_sqrt_h(signal: str) -> float:
-    """How fast a disturbance channel moves when its own kernel process is on (its IDV
-    active): the walk of ``_walk_model``, whatever the default filter lets it do."""
-    return _walk_model(signal).walk_std_per_sqrt_h
-
-
 def _walk_model(signal: str) -> EstimatedDisturbance:
     """A random-walk model for a disturbance channel the default filter does not
     estimate, from the kernel's own process (teinit's "Data of Disturbance Processes",

@@ -65,7 +65,8 @@ NW = len(tags.DISTURBANCE_SIGNALS)
 _ESTIMATED_W = {spec.signal: i for i, spec in enumerate(E.ESTIMATED_DISTURBANCES)}
 _NOISE_STD = np.array([k.XMEAS_NOISE_STD[tags.XMEAS.index(t)] for t in tags.CONTINUOUS])
 # each disturbance channel's step variance per scan when its kernel process is on
-_KERNEL_WALK_VAR = np.array([E.kernel_walk_std_per_sqrt_h(s) ** 2 * E.SCAN_H for s in tags.DISTURBANCE_SIGNALS.names])
+_KERNEL_WALK_VAR = np.array([E._walk_model(s).walk_std_per_sqrt_h ** 2 * E.SCAN_H
+                             for s in tags.DISTURBANCE_SIGNALS.names])
 # A de-weighted (frozen) transmitter's variance is its noise variance times this: its gain
 # in the filter is then below 1e-10 of a sound one's.
 DEWEIGHT = 1e12
@@ -305,7 +306,7 @@ class _FaultAwareEKF(E.PlantEKF):
         self.config = config
         for name in config.moving:  # a channel found moving walks at least at its process's pace
             i = self.channels.index(name)
-            q = max(self._q_d[i], E.kernel_walk_std_per_sqrt_h(name) ** 2 * E.SCAN_H)
+            q = max(self._q_d[i], E._walk_model(name).walk_std_per_sqrt_h ** 2 * E.SCAN_H)
             self._q_d[i] = q
             self._q[E.NX + i] = q
         self._deweight = np.array([tags.CONTINUOUS.index(t) for t in config.deweighted], dtype=int)
