@@ -61,6 +61,11 @@ def test_a_result_measured_before_a_change_to_its_code_is_flagged(tmp_path):
     assert tool.main(["--root", str(tmp_path), "--check"]) == 1
     assert tool.main(["--root", str(tmp_path)]) == 0
 
+    # a change undone leaves the code as it was measured: current again, whatever touched it
+    (tmp_path / "pkg" / "a.py").write_text("x = 1\n")
+    _git(tmp_path, "commit", "-qam", "put it back")
+    assert {r.page: r for r in tool.scan(tmp_path)}["docs/results/stale.md"].state is tool.State.CURRENT
+
 
 def test_not_a_repository_is_one_line_and_exit_2(tmp_path, capsys):
     assert _tool().main(["--root", str(tmp_path)]) == 2

@@ -8,7 +8,8 @@ A measured table or figure carries, beside it, one provenance line:
     Measured at `<commit>` on <YYYY-MM-DD> by `<command>`; depends on `<path>`, `<path>`.
 
 The paths are files or directories of the repository (`asm/validator.py`, `estimation/`).
-A result is *stale* when a commit after its own touched one of them (``git log
+A result is *stale* when one of them differs at HEAD from its commit (``git diff
+<commit> HEAD -- <paths>``), listed with the commits since that touched them (``git log
 <commit>..HEAD -- <paths>``): its numbers may no longer be what that command gives.
 ``--check`` exits 1 when any result is stale, unknown, or a results page has none.
 """
@@ -59,6 +60,10 @@ def _judge(root: Path, commit: str, deps: tuple[str, ...]) -> tuple[State, tuple
     if log.returncode != 0:
         return State.UNKNOWN, ()
     since = tuple(log.stdout.split())
+    # commits that touched a file and a later one that put it back leave the code as it
+    # was measured: what counts is whether it differs now, not whether it was touched
+    if since and _git(root, "diff", "--quiet", commit, "HEAD", "--", *deps).returncode == 0:
+        return State.CURRENT, ()
     return (State.STALE if since else State.CURRENT), since
 
 
