@@ -291,6 +291,20 @@ def test_a_fault_free_run_isolates_nothing():
     assert not [iso for _t, iso in timeline if iso]
 
 
+def test_a_random_variation_faster_than_the_filters_walk_is_a_process_change_not_an_instrument_fault():
+    """IDV 11 (the reactor coolant inlet temperature, random, at up to 16 degC per sqrt(h)
+    where the filter walks it at 1): its innovations once looked like the cooling water
+    valve stuck (isolated from 1.9 h, held for the rest of the run). The random variation's
+    competitor and a process change judged against the instruments alone take them as what
+    they are: the coolant channels that enter the reactor's energy balance through one term
+    are taken in together, and no instrument is isolated."""
+    from tep_casadi.disturbances import IdvEvent
+    fdi, timeline, _rec = _run((), hours=6.0, seed=1, idv=[IdvEvent(11, 1.0, 1.0)])
+    assert not [(t, iso) for t, iso in timeline if iso]
+    taken = {c.signal for c in fdi.process_changes()}
+    assert {"walk_reactor_coolant_inlet_temperature", "walk_reactor_coolant_valve_range"} <= taken
+
+
 def test_what_a_hypothesis_has_over_its_best_rival_is_its_energy_less_that_rivals_projection():
     """``signature_separability`` against its definition, hypothesis by hypothesis: the
     energy left after projecting out the rival it names, which is the one of all allowed
