@@ -7,9 +7,9 @@ GLR, signatures from the model's Jacobians), a bias and a drift on each of the 2
 continuous XMEAS and a stuck position on each of the 12 XMVs, against no fault and
 against a change of the process itself (a step or a ramp of each of the model's
 disturbance signals, or a walk of one faster than the filter lets it move, up to the
-pace of its kernel process: a random variation); and it tests each continuous reading for a freeze (a variance test
-against the model's measurement-noise law: a live transmitter carries its noise, a frozen
-one repeats itself). Every hypothesis keeps its evidence (``evidence``): the
+pace of its kernel process: a random variation); and it tests each continuous reading
+for a freeze (a variance test against the model's measurement-noise law: a live
+transmitter carries its noise, a frozen one repeats itself). Every hypothesis keeps its evidence (``evidence``): the
 log-likelihood ratio against no fault at its best onset, the onset and the fitted size.
 
 Isolation, on ``confirm_scans`` scans in a row: the leading hypothesis crosses the
@@ -861,7 +861,8 @@ class FdiEstimator:
             self._after_change()
             return
         # every hypothesis at once, in the bank's order (bias, drift, stuck valve, process
-        # step, process ramp), masked to the instruments doubted and not held
+        # step, process ramp), then the process walks, masked to the instruments doubted
+        # and not held
         no_walk = (np.full(NW, -np.inf), np.zeros(NW, int), np.zeros(NW))
         llr = np.concatenate([b.llr for b in bests] + [no_walk[0]])
         lag = np.concatenate([b.lag for b in bests] + [no_walk[1]])
@@ -872,8 +873,9 @@ class FdiEstimator:
         score = np.where(allowed, llr, -np.inf)
         if score.max() >= self._lambda:
             # something is detected: a channel's random walk competes too (only then: it
-            # matters only against a hypothesis past the threshold, and costs a window's
-            # triangular product per channel)
+            # matters only against a hypothesis past the threshold, and costs an
+            # eigendecomposition of each channel's Gram whenever the signatures or the
+            # number of onsets seen have changed)
             walk = self._bank.walks(self._sig)
             k0 = self._n_linear
             llr[k0:], lag[k0:], size[k0:] = walk.llr, walk.lag, walk.size
