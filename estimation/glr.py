@@ -72,9 +72,11 @@ class Signatures:
     valve_gram_diag: np.ndarray
     # each disturbance channel's walk beyond the filter's own, at most ``walk_var`` per
     # scan (0: none), and the Gram of its step responses from each pair of onsets (lag
-    # coordinates, both triangles: G[a, b] = sum_(s <= min(a, b)) V_(a-s) . V_(b-s))
+    # coordinates, both triangles: G[a, b] = sum_(s <= min(a, b)) V_(a-s) . V_(b-s)) for
+    # the channels with a walk to test, ``walk_live``, in that order along its last axis
     walk_var: np.ndarray  # (nw,)
-    walk_gram: np.ndarray  # (nw, M, M), zero for a channel with no walk to test
+    walk_live: np.ndarray  # (live,) channel indices
+    walk_gram: np.ndarray  # (M, M, live)
 
     @property
     def window(self) -> int:
@@ -139,27 +141,33 @@ def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gam
     linear = np.concatenate([bias, drift, valve, d_step, d_ramp], axis=2)
     energy = np.cumsum((linear * linear).sum(axis=1), axis=0)
     vt = np.ascontiguousarray(valve.transpose(2, 0, 1))  # (nu, M, m)
-    gram = vt @ vt.transpose(0, 2, 1)  # V_a . V_b for each valve
-    for a in range(1, window):  # G[a, b] = V_a . V_b + G[a-1, b-1]
-        gram[:, a, 1:] += gram[:, a - 1, :-1]
+    gram = _diagonal_sums(np.ascontiguousarray((vt @ vt.transpose(0, 2, 1)).transpose(1, 2, 0)))
+    gram = np.ascontiguousarray(gram.transpose(2, 0, 1))  # (nu, M, M) for the bank's batched product
     diag = np.ascontiguousarray(np.diagonal(gram, axis1=1, axis2=2).T)
     walk_var = np.zeros(nw) if walk_var is None else np.asarray(walk_var, float)
+    live = np.flatnonzero(walk_var > 0.0)
     return Signatures(Li, np.ascontiguousarray(linear), np.ascontiguousarray(linear.transpose(1, 0, 2).reshape(m, -1)),
-                      energy, gram * _strictly_lower(window), diag, walk_var, _walk_gram(d_step, walk_var))
+                      energy, gram * _strictly_lower(window), diag, walk_var, live, _walk_gram(d_step, live))
 
 
-def _walk_gram(d_step: np.ndarray, walk_var: np.ndarray) -> np.ndarray:
-    """The Gram of each channel's step responses (M, m, nw) from each pair of onsets, for
-    the channels with a walk to test (the stuck valve's recursion, both triangles)."""
-    window, _m, nw = d_step.shape
-    out = np.zeros((nw, window, window))
-    for j in np.flatnonzero(walk_var > 0.0):
+def _diagonal_sums(p: np.ndarray) -> np.ndarray:
+    """G[a, b] = sum_(s <= min(a, b)) P[a-s, b-s] in place, for a stack of products P laid
+    out (M, M, channels): each row is the row before, shifted, plus its own, so every
+    channel's recursion runs in one operation per lag on contiguous memory."""
+    for a in range(1, p.shape[0]):  # G[a, b] = P[a, b] + G[a-1, b-1]
+        p[a, 1:] += p[a - 1, :-1]
+    return p
+
+
+def _walk_gram(d_step: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """The Gram of each live channel's step responses (M, m, nw) from each pair of onsets,
+    both triangles, laid out (M, M, live)."""
+    window = d_step.shape[0]
+    g = np.empty((window, window, live.size))
+    for i, j in enumerate(live):
         v = d_step[:, :, j]
-        g = v @ v.T
-        for a in range(1, window):  # G[a, b] = V_a . V_b + G[a-1, b-1]
-            g[a, 1:] += g[a - 1, :-1]
-        out[j] = g
-    return out
+        g[:, :, i] = v @ v.T
+    return _diagonal_sums(g)
 
 
 @lru_cache(maxsize=4)
@@ -288,9 +296,9 @@ class GlrBank:
         size = np.zeros(nw)
         if n == 0:
             return Best(llr, np.zeros(nw, int), size)
-        live = np.flatnonzero(sig.walk_var > 0.0)
+        live = sig.walk_live
         if self._walk_eig is None or self._walk_eig[0] is not sig or self._walk_eig[1] != n:
-            lam, vec = np.linalg.eigh(sig.walk_gram[live][:, :n, :n])  # n onsets seen: G's leading block
+            lam, vec = np.linalg.eigh(sig.walk_gram[:n, :n].transpose(2, 0, 1))  # n onsets seen: G's leading block
             self._walk_eig = (sig, n, np.maximum(lam, 0.0), vec)
         _sig, _n, lam, vec = self._walk_eig
         w0 = 2 * m + nu
