@@ -93,6 +93,17 @@ FIT_SHARE = 0.8
 # its variable brings its error back to zero within a few reset times).
 AUTHORITY_T = 3.0
 AUTHORITY_MIN_H = 0.1
+# A sticking valve (the model's valves that can stick, tep_casadi.constants.STICKY_VALVES):
+# its dead band is the model's VALVE_STICTION_BAND times the IDV's magnitude in (0, 1], so
+# the test takes the band at the full value and at a half and a quarter of it. Onsets: every
+# scan of the last STICKING_RECENT_SCANS, every STICKING_EVERY scans before (a valve that
+# sticks is found within a few scans of its first hold, where the deviations, and so the
+# fit, depend on the exact onset; an onset long past matters only for a valve whose
+# holds were too small to see).
+STICKING_BANDS = k.VALVE_STICTION_BAND * np.array([1.0, 0.5, 0.25])
+STICKING_RECENT_SCANS = 20
+STICKING_EVERY = 5
+_STICKY = tuple(t for t in tags.XMV.names if t in k.STICKY_VALVES)
 
 
 def _valve_loops() -> dict[int, tuple[int, int]]:
@@ -265,9 +276,9 @@ class ProcessChange:
     from then on (or, for a channel it already estimates, widening that state's spread
     by the step), so that the change is not read as an instrument fault later."""
 
-    signal: str
-    shape: str  # "step" | "ramp" | "walk"
-    size: float  # the step, the ramp's rate per hour, or a walk's spread over the window, in the signal's unit
+    signal: str  # a disturbance signal, or for shape "sticking" the XMV that sticks
+    shape: str  # "step" | "ramp" | "walk" | "sticking"
+    size: float  # the step, the ramp's rate per hour, a walk's spread over the window (the signal's unit), or a sticking valve's dead band (%)
     onset_scan: int
     isolated_scan: int
 
@@ -282,17 +293,21 @@ class _Config:
     channels: tuple[str, ...] = E._DISTURBANCE_NAMES  # the disturbance signals estimated
     # channels found moving: they walk at their kernel process's pace (estimation.ekf._walk_model)
     moving: tuple[str, ...] = ()
+    # valves found sticking, with their dead bands (%): the filter runs them by the plant's valve law
+    sticking: tuple[tuple[str, float], ...] = ()
 
 
 def _config(faults: tuple[_Fault, ...], scan: int, changes: tuple[ProcessChange, ...] = ()) -> _Config:
     on = [f for f in faults if f.onset <= scan]
-    found = tuple(dict.fromkeys(c.signal for c in changes if c.onset_scan <= scan))
+    found = tuple(dict.fromkeys(c.signal for c in changes if c.onset_scan <= scan and c.shape != "sticking"))
+    sticking = {c.signal: c.size for c in changes if c.onset_scan <= scan and c.shape == "sticking"}
     return _Config(
         tuple(f.tag for f in on if f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT)),
         tuple(f.tag for f in on if f.kind is FaultKind.SENSOR_FREEZE),
         tuple((f.tag, f.size) for f in on if f.kind is FaultKind.VALVE_STUCK),
         E._DISTURBANCE_NAMES + tuple(c for c in found if c not in _ESTIMATED_W),
-        tuple(c for c in found if c in _ESTIMATED_W))
+        tuple(c for c in found if c in _ESTIMATED_W),
+        tuple((t, sticking[t]) for t in _STICKY if t in sticking))
 
 
 class _FaultAwareEKF(E.PlantEKF):
@@ -311,22 +326,48 @@ class _FaultAwareEKF(E.PlantEKF):
             self._q[E.NX + i] = q
         self._deweight = np.array([tags.CONTINUOUS.index(t) for t in config.deweighted], dtype=int)
         self._stuck = [(tags.XMV.index(t), c) for t, c in config.stuck]
+        self._sticking = [(tags.XMV.index(t), band) for t, band in config.sticking]
+        # where each sticking valve stands (None: where its first command puts it)
+        self.valve_at: dict[int, float] = {}
         self.innovation = np.zeros(NC)
         self.clipped = np.zeros(NC, dtype=bool)
         self.prior_P = self.filter.P
         self.hc = np.zeros((NC, E.NX + self._nd))
         self.r_cont = E._NOISE_VAR[E._CONT].copy()
         self.xmv_used = np.array(tags.XMV.base_vector())
+        self.updated = False  # whether hc, r_cont and prior_P are a measurement update's
+
+    def linearize_here(self, xmv: np.ndarray) -> None:
+        """The output Jacobian, variances and prior an update would have used, at the
+        current state under commands ``xmv``: for signatures asked of a filter that no
+        scan has updated yet (one rebuilt under new assumptions at the current scan;
+        without this its output Jacobian would be zero and every hypothesis acting
+        through the plant would have no signature)."""
+        s = self.filter.x
+        self.hc = self._out(s[E.SLICE_X], s[E.NX:E.NX + self._nd])[1].T[E._CONT]
+        r = E._NOISE_VAR[E._CONT].copy()
+        if self._deweight.size:
+            r[self._deweight] *= DEWEIGHT
+        self.r_cont = r
+        self.prior_P = self.filter.P
+        self.xmv_used = np.array(xmv, float)
 
     def predict(self, xmv, gas_sample_offset, product_sample_offset) -> None:
-        if self._stuck:
+        if self._stuck or self._sticking:
             xmv = np.array(xmv, float)
             for j, c in self._stuck:
                 xmv[j] = c
+            for j, band in self._sticking:  # the plant's valve law (tep_casadi.plant, "Sticky valves")
+                at = self.valve_at.get(j, xmv[j])
+                if abs(xmv[j] - at) > band:
+                    at = xmv[j]
+                self.valve_at[j] = at
+                xmv[j] = at
         self.xmv_used = xmv
         super().predict(xmv, gas_sample_offset, product_sample_offset)
 
     def _observed(self, resid, r, hc) -> None:
+        self.updated = True
         if self._deweight.size:
             r[self._deweight] *= DEWEIGHT
         P = self.filter.P
@@ -376,7 +417,8 @@ def _labels(config: _Config) -> list[tuple[str, object]]:
 
 
 def _resumed(config: _Config, s: np.ndarray, P: np.ndarray, step: int, old: _Config,
-             faults: tuple[_Fault, ...] = (), changes: tuple[ProcessChange, ...] = ()) -> _FaultAwareEKF:
+             faults: tuple[_Fault, ...] = (), changes: tuple[ProcessChange, ...] = (),
+             valves: tuple[np.ndarray, dict[int, float]] | None = None) -> _FaultAwareEKF:
     """A filter under ``config`` continuing from (s, P) of a filter under ``old``: every
     entry kept by name; a new bias state starts as ``_bias_start`` of its fault, a new
     channel at its base value plus the change's step (a ramp from its base), with a spread
@@ -384,6 +426,8 @@ def _resumed(config: _Config, s: np.ndarray, P: np.ndarray, step: int, old: _Con
     bias_init = {f.tag: _bias_start(f) for f in faults if f.kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT)}
     chan_init = {}
     for c in changes:
+        if c.shape == "sticking":
+            continue
         spec = E.disturbance_model(c.signal)
         base = tags.DISTURBANCE_SIGNALS[c.signal].base_value
         step_size = c.size if c.shape == "step" else 0.0
@@ -408,6 +452,12 @@ def _resumed(config: _Config, s: np.ndarray, P: np.ndarray, step: int, old: _Con
     ekf.filter.P = P_new
     ekf.prior_P = ekf.filter.P
     ekf.step = step
+    # ``valves``: the commands of the scan before and where the sticking valves stood. A
+    # valve that was sticking goes on from where it stood; a newly sticking one from the
+    # command of the scan before (it followed its commands until then)
+    if valves is not None:
+        before_xmv, at = valves
+        ekf.valve_at = {j: at.get(j, float(before_xmv[j])) for j, _band in ekf._sticking}
     return ekf
 
 
@@ -428,6 +478,8 @@ class _Checkpoint:
     s: np.ndarray
     P: np.ndarray
     config: _Config
+    xmv: np.ndarray  # the commands the filter used at that scan
+    valve_at: dict[int, float]  # where its sticking valves stood
 
 
 class FdiEstimator:
@@ -489,11 +541,20 @@ class FdiEstimator:
             for j, t in enumerate(tags.DISTURBANCE_SIGNALS.names):
                 kinds.append(None), names.append(t), shapes.append(shape), who.append(NC + NU + j)
                 allowed.append(True)
-        self._kind, self._tag, self._shape = tuple(kinds), tuple(names), tuple(shapes)
         self._n_linear = len(kinds) - NW  # the bank's linear hypotheses; the walks after them
+        # then each valve that can stick, sticking: a change of the process (the plant's own
+        # valve law), not of the instrument the valve is
+        for i, t in enumerate(_STICKY):
+            kinds.append(None), names.append(t), shapes.append("sticking"), who.append(NC + NU + NW + i)
+            allowed.append(tags.XMV.index(t) in self._valve_idx)
+        self._kind, self._tag, self._shape = tuple(kinds), tuple(names), tuple(shapes)
+        self._n_walk = self._n_linear + NW  # where the sticking valves begin
+        self._sticky_idx = np.array([tags.XMV.index(t) for t in _STICKY], dtype=int)
+        self._sticking_onsets = np.r_[np.arange(min(STICKING_RECENT_SCANS, self._window)),
+                                      np.arange(STICKING_RECENT_SCANS, self._window, STICKING_EVERY)]
         self._kind_code = np.array([3 if k is None else 2 if k.on_valve else 1 for k in kinds])
         self._who = np.array(who)
-        self._n_who = NC + NU + NW
+        self._n_who = NC + NU + NW + len(_STICKY)
         self._allowed = np.array(allowed)
         self._who_of = {**{(t, False): j for j, t in enumerate(tags.CONTINUOUS)},
                         **{(t, True): NC + j for j, t in enumerate(tags.XMV.names)}}
@@ -700,6 +761,8 @@ class FdiEstimator:
     def _refresh(self) -> None:
         """The signatures at the filter's current linearization."""
         ekf = self._ekf
+        if not ekf.updated:
+            ekf.linearize_here(self._history[-1].xmv)
         s = ekf.filter.x
         nd = len(ekf.channels)
         x, d = s[E.SLICE_X], s[E.NX:E.NX + nd]
@@ -748,22 +811,26 @@ class FdiEstimator:
         if self.scan % every == 0:
             f = self._ekf.filter
             self._checkpoints.append(_Checkpoint(self.scan, self._ekf.step, f.x.copy(), f.P.copy(),
-                                                 self._ekf.config))
+                                                 self._ekf.config, self._history[-1].xmv,
+                                                 dict(self._ekf.valve_at)))
         while self._checkpoints and self._checkpoints[0].scan < self.scan - self._window - 1:
             self._checkpoints.popleft()
 
     def _refilter(self) -> None:
         """Run the filter again under the isolated faults and process changes, from the
         last checkpoint before the earliest onset among those isolated now that the history
-        still holds, to now."""
+        still holds, to now; where no checkpoint the history holds is that old (an onset
+        at the window's start, as every walk's), from the oldest it holds: the new filter
+        then still meets the stored scans before it meets new ones."""
         first_scan = self.scan - len(self._history) + 1  # the history's first scan
         earliest = min([f.onset for f in self._faults if f.isolated_scan == self.scan]
                        + [c.onset_scan for c in self._changes if c.isolated_scan == self.scan], default=self.scan)
-        cps = [c for c in self._checkpoints if c.scan < earliest and c.scan >= first_scan - 1]
-        if not cps:
+        held = [c for c in self._checkpoints if first_scan - 1 <= c.scan < self.scan]
+        cps = [c for c in held if c.scan < earliest]
+        if not cps and not held:
             return self._rebuild_now()
-        cp = cps[-1]
-        ekf = _resumed(cp.config, cp.s, cp.P, cp.step, cp.config)
+        cp = cps[-1] if cps else held[0]
+        ekf = _resumed(cp.config, cp.s, cp.P, cp.step, cp.config, valves=(cp.xmv, cp.valve_at))
         config = cp.config
         kept = [c for c in self._checkpoints if c.scan <= cp.scan]
         self._checkpoints = deque(kept)
@@ -773,10 +840,15 @@ class FdiEstimator:
         for scan_no in range(cp.scan + 1, self.scan + 1):
             want = _config(self._faults, scan_no, self._changes)
             if want != config:
-                ekf = _resumed(want, ekf.filter.x, ekf.filter.P, ekf.step, config, self._faults, self._changes)
+                prev_xmv = self._history[scan_no - first_scan - 1].xmv if scan_no > first_scan else ekf.xmv_used
+                ekf = _resumed(want, ekf.filter.x, ekf.filter.P, ekf.step, config, self._faults, self._changes,
+                               (prev_xmv, ekf.valve_at))
                 config = want
             for c in self._changes:  # a step or walk of a channel the filter estimates: widen its spread at onset
-                if c.onset_scan == scan_no and c.shape in ("step", "walk") and c.signal in _ESTIMATED_W:
+                # (or where the replay starts, for one isolated now whose onset is older)
+                at = c.onset_scan == scan_no or (scan_no == cp.scan + 1 and c.onset_scan <= cp.scan
+                                                 and c.isolated_scan == self.scan)
+                if at and c.shape in ("step", "walk") and c.signal in _ESTIMATED_W:
                     i = E.NX + config.channels.index(c.signal)
                     ekf.filter.P[i, i] += c.size * c.size
             good, good_step = ekf.filter.x, ekf.step
@@ -788,13 +860,14 @@ class FdiEstimator:
             self._record_bias(scan_no, ekf.estimate())
             if scan_no % every == 0:
                 self._checkpoints.append(_Checkpoint(scan_no, ekf.step, ekf.filter.x.copy(), ekf.filter.P.copy(),
-                                                     config))
+                                                     config, self._history[scan_no - first_scan].xmv,
+                                                     dict(ekf.valve_at)))
         self._ekf = ekf
 
     def _rebuild_now(self) -> None:
         want = _config(self._faults, self.scan, self._changes)
         self._ekf = _resumed(want, self._ekf.filter.x, self._ekf.filter.P, self._ekf.step, self._ekf.config,
-                             self._faults, self._changes)
+                             self._faults, self._changes, (self._history[-1].xmv, self._ekf.valve_at))
 
     # -- tests ------------------------------------------------------------------------------
     def _freeze_test(self, y: np.ndarray) -> None:
@@ -863,22 +936,32 @@ class FdiEstimator:
         # every hypothesis at once, in the bank's order (bias, drift, stuck valve, process
         # step, process ramp), then the process walks, masked to the instruments doubted
         # and not held
-        no_walk = (np.full(NW, -np.inf), np.zeros(NW, int), np.zeros(NW))
-        llr = np.concatenate([b.llr for b in bests] + [no_walk[0]])
-        lag = np.concatenate([b.lag for b in bests] + [no_walk[1]])
-        size = np.concatenate([b.size for b in bests] + [no_walk[2]])
+        late = NW + len(_STICKY)  # the walks and the sticking valves: tested only on a detection
+        llr = np.concatenate([b.llr for b in bests] + [np.full(late, -np.inf)])
+        lag = np.concatenate([b.lag for b in bests] + [np.zeros(late, int)])
+        size = np.concatenate([b.size for b in bests] + [np.zeros(late)])
         allowed = self._allowed.copy()
         for f in self._faults:
             allowed[self._who == self._who_of[(f.tag, f.kind.on_valve)]] = False
+        # a valve the filter already runs as sticking, or holds stuck, is not tested for sticking
+        settled = {t for t, _b in self._ekf.config.sticking} | {f.tag for f in self._faults if f.kind.on_valve}
+        for i, t in enumerate(_STICKY):
+            if t in settled:
+                allowed[self._n_walk + i] = False
         score = np.where(allowed, llr, -np.inf)
         if score.max() >= self._lambda:
-            # something is detected: a channel's random walk competes too (only then: it
-            # matters only against a hypothesis past the threshold, and costs an
-            # eigendecomposition of each channel's Gram whenever the signatures or the
-            # number of onsets seen have changed)
+            # something is detected: a channel's random walk and a valve's sticking compete
+            # too (only then: they matter only against a hypothesis past the threshold; a
+            # walk costs an eigendecomposition of each channel's Gram whenever the
+            # signatures or the number of onsets seen have changed, sticking a pass of the
+            # valve law over the window per onset and band)
             walk = self._bank.walks(self._sig)
-            k0 = self._n_linear
-            llr[k0:], lag[k0:], size[k0:] = walk.llr, walk.lag, walk.size
+            k0, k1 = self._n_linear, self._n_walk
+            llr[k0:k1], lag[k0:k1], size[k0:k1] = walk.llr, walk.lag, walk.size
+            live = allowed[k1:]
+            if live.any():
+                st = self._bank.sticking(self._sig, self._sticky_idx[live], STICKING_BANDS, self._sticking_onsets)
+                llr[k1:][live], lag[k1:][live], size[k1:][live] = st.llr, st.lag, st.size
             score = np.where(allowed, llr, -np.inf)
         i = int(np.argmax(score))
         conf = self._leads(score, lag, i, now)

@@ -313,6 +313,51 @@ class GlrBank:
         size[live] = np.sqrt(np.where(top > 0.0, q[np.arange(live.size), best], 0.0) * n)
         return Best(llr, np.full(nw, n - 1), size)
 
+    def sticking(self, sig: Signatures, valves: np.ndarray, bands: np.ndarray, onsets: np.ndarray) -> Best:
+        """Each of ``valves`` sticking from an unknown onset with a dead band of one of
+        ``bands`` (%): from the onset it moves to its command only when the command is more
+        than the band from where it stands (the plant's own valve law, tefunc), so its
+        deviation from the command, delta_a, is known from the commands alone. With that
+        deviation as steps Delta_b = delta_b - delta_(b+1) from each scan b, the innovations
+        carry sum_b Delta_b V_b (V_b the valve's step response from b), and twice the log
+        of the likelihood ratio against no fault is 2 sum_b Delta_b d_b - Delta^T G Delta
+        (d_b the step correlations the bank keeps, G the valve's Gram). Maximized over the
+        band and over ``onsets`` (scans ago; those not yet seen are left out, the oldest
+        seen is added): lag the onset, size the band. A valve that sticks leaves a run of short holds and jumps that a single
+        stuck position, a transmitter's bias or a step of the process each fit in part."""
+        n, m = self.scans, self.m
+        nv, nb = valves.size, bands.size
+        llr = np.full(nv, -np.inf)
+        if n == 0 or nv == 0:
+            return Best(llr, np.zeros(nv, int), np.zeros(nv))
+        onsets = np.unique(np.r_[onsets[onsets < n], n - 1]).astype(int)
+        no = onsets.size
+        u = self._u[:n][:, valves]  # (n, nv): u[a] the command a scans ago
+        # where each valve stood before each onset: the command of the scan before (it
+        # followed its commands until then); the oldest onset's predecessor is gone
+        prev = u[np.minimum(onsets + 1, n - 1)]  # (no, nv)
+        p = np.broadcast_to(prev[:, None, :], (no, nb, nv)).copy()
+        band = bands[None, :, None]
+        delta = np.zeros((n, no, nb, nv))
+        for a in range(n - 1, -1, -1):  # oldest scan first: the valve's law runs forward in time
+            on = (onsets >= a)[:, None, None]
+            p = np.where(on & (np.abs(u[a] - p) > band), u[a], p)
+            delta[a] = np.where(on, p - u[a], 0.0)
+        steps = delta.copy()
+        steps[:-1] -= delta[1:]  # Delta_b = delta_b - delta_(b+1): a step from scan b on
+        steps = steps.reshape(n, no * nb, nv)
+        d = self._d[:n, 2 * m + valves]  # (n, nv)
+        lower = sig.valve_gram_lower[valves][:, :n, :n]
+        gram = lower + lower.transpose(0, 2, 1)
+        idx = np.arange(n)
+        gram[:, idx, idx] = sig.valve_gram_diag[:n][:, valves].T
+        st = steps.transpose(2, 1, 0)  # (nv, no * nb, n)
+        quad = np.einsum("vkb,vkb->vk", st @ gram, st)
+        val = 2.0 * np.einsum("vkb,bv->vk", st, d) - quad  # (nv, no * nb)
+        best = np.argmax(val, axis=1)
+        llr = val[np.arange(nv), best]
+        return Best(llr, onsets[best // nb], bands[best % nb].astype(float))
+
     def freed(self, sig: Signatures, valve: int, held: float) -> tuple[float, int]:
         """A valve the filter holds at ``held`` has been following its command since some
         onset: the innovations then carry the response to (u_i - held), known entirely.

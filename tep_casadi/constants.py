@@ -73,6 +73,18 @@ VALVE_RANGE = (
 _VALVE_TAU_S = (8.0, 8.0, 6.0, 9.0, 7.0, 5.0, 5.0, 5.0, 120.0, 5.0, 5.0, 5.0)
 VALVE_TAU_H = tuple(f32(t) / f32(3600.0) for t in _VALVE_TAU_S)
 VALVE_STICTION_BAND = 2.0  # vst, % (uncast literal 2.)
+# The valves that can stick, by XMV name, and the IDV channel that sets their dead band
+# (tefunc, "Assignment of Disturbance Activations": ivst(10), ivst(11) from IDV 14, 15;
+# ivst(5), ivst(7), ivst(8), ivst(9) from IDV 19). A sticking valve moves to its command only
+# when the command is more than VALVE_STICTION_BAND * IDV away from where it stands.
+STICKY_VALVES = {
+    "reactor_cooling_water_flow": "reactor_coolant_valve_sticking",
+    "condenser_cooling_water_flow": "condenser_coolant_valve_sticking",
+    "compressor_recycle_valve": "recycle_underflow_steam_valves_sticking",
+    "separator_underflow": "recycle_underflow_steam_valves_sticking",
+    "stripper_product_flow": "recycle_underflow_steam_valves_sticking",
+    "stripper_steam_valve": "recycle_underflow_steam_valves_sticking",
+}
 
 # --- teinit: vessels ----------------------------------------------------------------
 REACTOR_VOLUME = f32(1300.0)  # vtr, ft3

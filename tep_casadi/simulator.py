@@ -166,15 +166,7 @@ class PlantSimulator:
         """vst * ivst per step (tefunc: ivst from IDV 14, 15, 19)."""
         idv = self.schedule.at_steps(steps)
         band = np.zeros((steps.size, NU))
-        sticky = {
-            "reactor_cooling_water_flow": "reactor_coolant_valve_sticking",
-            "condenser_cooling_water_flow": "condenser_coolant_valve_sticking",
-            "compressor_recycle_valve": "recycle_underflow_steam_valves_sticking",
-            "separator_underflow": "recycle_underflow_steam_valves_sticking",
-            "stripper_product_flow": "recycle_underflow_steam_valves_sticking",
-            "stripper_steam_valve": "recycle_underflow_steam_valves_sticking",
-        }
-        for valve, channel in sticky.items():
+        for valve, channel in k.STICKY_VALVES.items():
             band[:, tags.XMV.index(valve)] = k.VALVE_STICTION_BAND * idv[:, tags.IDV.index(channel)]
         return band
 

@@ -170,6 +170,62 @@ def test_the_walk_competitor_is_the_likelihood_of_the_innovations_under_that_wal
     assert got.llr[0] > 10.0  # the walk that drives the innovations is found
 
 
+@pytest.mark.parametrize("scans", [9, 15, 23])  # fewer onsets than the window, as many, more
+def test_the_sticking_test_is_the_likelihood_of_the_innovations_under_the_valve_law(scans):
+    """``GlrBank.sticking`` against the innovations' density itself: for each onset and
+    band, the valve law run forward over the commands (it stands where the command of the
+    scan before the onset put it and moves to a command only when that is more than the
+    band away) gives the valve's deviation from its commands at each scan; the innovations
+    then carry the response to that deviation (its lag-by-lag convolution with the valve's
+    unit-input response), and twice the log ratio of N(that response, I) to N(0, I),
+    computed densely and maximized over onsets and bands, is what the bank gives. A band no
+    command crosses makes it the stuck-valve test, onset for onset."""
+    rng = np.random.default_rng(5)
+    n, m, nu, nw, window = 16, 5, 3, 2, 15
+    phi = np.eye(n) * 0.85 + rng.normal(size=(n, n)) * 0.02
+    K = rng.normal(size=(n, m)) * 0.05
+    H = rng.normal(size=(m, n)) * 0.3
+    S = np.diag(rng.uniform(0.01, 4.0, m))
+    G = rng.normal(size=(n, nu)) * 0.3
+    process = rng.normal(size=(n, nw)) * 0.2
+    sig = signatures(phi, K, H, S, G, window, process, np.array([True, False]), np.zeros((m, nw)))
+    u = 50.0 + np.cumsum(rng.normal(size=(scans, nu)) * 1.5, axis=0)  # commands, oldest first
+    bank = GlrBank(m, nu, nw, window)
+    eps = rng.normal(size=(scans, m)) * 2.0
+    for i in range(scans):
+        bank.step(sig, eps[i], u[i])
+    seen = min(scans, window)
+    step = sig.linear[:, :, 2 * m:2 * m + nu]  # (M, m, nu): each valve's unit-step response
+    impulse = np.concatenate([step[:1], np.diff(step, axis=0)])
+    r = eps[::-1][:seen]  # newest first
+    uc = u[::-1][:seen]  # the command a scans ago
+    valves, bands = np.array([0, 2]), np.array([1.0, 2.5])
+    got = bank.sticking(sig, valves, bands, np.arange(window))
+    for col, v in enumerate(valves):
+        dense = []
+        for onset in range(seen):
+            for band in bands:
+                at = uc[min(onset + 1, seen - 1), v]
+                dev = np.zeros(seen)
+                for a in range(onset, -1, -1):
+                    if abs(uc[a, v] - at) > band:
+                        at = uc[a, v]
+                    dev[a] = at - uc[a, v]
+                # the scan t ago sees the deviation of the scan a ago (a >= t) at lag a - t
+                mean = np.array([sum(dev[a] * impulse[a - t, :, v] for a in range(t, seen)) for t in range(seen)])
+                dense.append((float(np.sum(r * r) - np.sum((r - mean) ** 2)), onset, band))
+        top = max(dense)[0]
+        assert got.llr[col] == pytest.approx(top, rel=1e-9, abs=1e-9)
+        # the onset and band it names attain that maximum (onsets before the valve's first
+        # jump leave the same deviations, so several may)
+        at_got = [val for val, onset, band in dense if onset == got.lag[col] and band == got.size[col]]
+        assert at_got[0] == pytest.approx(top, rel=1e-9, abs=1e-9)
+    never = bank.sticking(sig, np.arange(nu), np.array([1e9]), np.arange(window))
+    _bias, _drift, stuck, _ws, _wr = bank.best(sig)
+    assert np.allclose(never.llr, stuck.llr, rtol=1e-9, atol=1e-9)
+    assert np.array_equal(never.lag, stuck.lag)
+
+
 def _run(faults=(), hours=3.0, seed=1, settings=None, idv=(), sims=None):
     sim = ClosedLoopSimulator(IdvSchedule(tuple(idv)), horizon_h=hours + 0.1, configuration=BASELINE,
                               noise_seed=float(seed), faults=FaultSchedule(tuple(faults)))
@@ -252,11 +308,20 @@ def test_a_transmitter_fault_is_isolated_with_its_onset_and_size(kind, tag, magn
 
 
 def test_a_stuck_valve_is_isolated_at_its_position():
+    """The separator underflow valve is one the plant's valves can stick (tep_casadi.constants
+    .STICKY_VALVES): until its command is more than the model's dead band from where it stuck,
+    a valve sticking would not have moved either, so the two are one hypothesis to the data;
+    from then on it is isolated within 0.5 h, at its position."""
     sims = []
     fdi, timeline, rec = _run((Fault(FaultKind.VALVE_STUCK, "separator_underflow", 1.5),), hours=2.5, sims=sims)
     t, f = _first(timeline, "separator_underflow", FaultKind.VALVE_STUCK)
-    assert t is not None and t - 1.5 <= 0.5
-    assert abs(f.magnitude - sims[0].held_values[0]) <= 0.1  # the position the fault layer holds, in %
+    held = sims[0].held_values[0]  # the position the fault layer holds, in %
+    cmd = rec.xmv[E.STEPS_PER_SCAN - 1::E.STEPS_PER_SCAN, tags.XMV.index("separator_underflow")]
+    end_h = (np.arange(cmd.size) + 1) * SCAN_H
+    apart = end_h[(end_h > 1.5) & (np.abs(cmd - held) > k.VALVE_STICTION_BAND)]
+    assert apart.size, "the command never left the dead band: nothing to tell stuck from sticking"
+    assert t is not None and t - max(1.5, float(apart[0])) <= 0.5
+    assert abs(f.magnitude - held) <= 0.1
 
 
 def test_the_corrected_estimate_reads_the_plant_not_the_transmitter():
@@ -303,6 +368,36 @@ def test_a_random_variation_faster_than_the_filters_walk_is_a_process_change_not
     assert not [(t, iso) for t, iso in timeline if iso]
     taken = {c.signal for c in fdi.process_changes()}
     assert {"walk_reactor_coolant_inlet_temperature", "walk_reactor_coolant_valve_range"} <= taken
+
+
+def test_a_sticking_valve_is_a_change_of_the_process_not_an_instrument_fault():
+    """IDV 14 (the reactor cooling water valve sticking, the model's full dead band of 2 %,
+    from 1 h): the valve moves only when its command is more than the band from where it
+    stands, so the cooling water's flow is not the one the filter assumes and a bias on the
+    coolant outlet temperature reading once took those innovations (held for the rest of a
+    48-h run). The valve law's own hypothesis takes them: the valve is found sticking with
+    that band from the onset, taken into the filter, and no instrument is isolated."""
+    from tep_casadi.disturbances import IdvEvent
+    fdi, timeline, _rec = _run((), hours=3.0, seed=1, idv=[IdvEvent(14, 1.0, 1.0)])
+    assert not [(t, iso) for t, iso in timeline if iso]
+    found = [c for c in fdi.process_changes() if c.shape == "sticking"]
+    assert [(c.signal, c.size) for c in found] == [("reactor_cooling_water_flow", k.VALVE_STICTION_BAND)]
+    assert abs(found[0].onset_scan * SCAN_H - 1.0) <= 0.05
+
+
+@pytest.mark.parametrize("idv, hours", [(15, 3.0), pytest.param(18, 8.0, marks=pytest.mark.slow)])
+def test_a_change_taken_in_from_the_windows_start_leaves_no_instrument_isolated(idv, hours):
+    """A random variation's onset is the oldest the window holds, older than any checkpoint
+    the history still keeps. The filter taking it in was once rebuilt at the current scan,
+    with no measurement update behind it, so the signatures refreshed from it had a zero
+    output Jacobian: for the next hour only a transmitter's bias or drift had a signature,
+    and one was isolated (IDV 15: the condenser coolant outlet temperature, from 1.25 h;
+    IDV 18: the stripper level, from 6.7 h; each held to the end of a 48-h run). Now the
+    filter is run again from the oldest checkpoint the history holds, and nothing is."""
+    from tep_casadi.disturbances import IdvEvent
+    fdi, timeline, _rec = _run((), hours=hours, seed=1, idv=[IdvEvent(idv, 1.0, 1.0)])
+    assert fdi.process_changes()  # something of the process was taken in
+    assert not [(t, iso) for t, iso in timeline if iso]
 
 
 def test_what_a_hypothesis_has_over_its_best_rival_is_its_energy_less_that_rivals_projection():
