@@ -6,8 +6,9 @@ scan it tests, on the filter's own innovations (``estimation.glr``: Willsky and 
 GLR, signatures from the model's Jacobians), a bias and a drift on each of the 22
 continuous XMEAS and a stuck position on each of the 12 XMVs, against no fault and
 against a change of the process itself (a step or a ramp of each of the model's
-disturbance signals, or a walk of one faster than the filter lets it move, up to the
-pace of its kernel process: a random variation); and it tests each continuous reading
+disturbance signals, a walk of one faster than the filter lets it move, up to the
+pace of its kernel process: a random variation, or one of the valves the model lets stick
+sticking); and it tests each continuous reading
 for a freeze (a variance test against the model's measurement-noise law: a live
 transmitter carries its noise, a frozen one repeats itself). Every hypothesis keeps its evidence (``evidence``): the
 log-likelihood ratio against no fault at its best onset, the onset and the fitted size.
@@ -27,7 +28,8 @@ fault from its onset gives:
 * a stuck valve: the filter's model moves that valve to its stuck position, not to the
   command;
 * a change of the process (isolated the same way): that disturbance signal estimated from
-  its onset, at its kernel process's pace (``estimation.ekf.disturbance_model``).
+  its onset, at its kernel process's pace (``estimation.ekf.disturbance_model``); a
+  sticking valve run by the plant's valve law with the dead band found.
 
 Each reading's innovation is clipped (Huber) before it updates the filter, so that one
 reading hundreds of deviations off cannot drag the state out of the model's domain before
