@@ -339,6 +339,13 @@ class _FaultAwareEKF(E.PlantEKF):
         self.xmv_used = np.array(tags.XMV.base_vector())
         self.updated = False  # whether hc, r_cont and prior_P are a measurement update's
 
+    def _deweighted(self, r: np.ndarray) -> np.ndarray:
+        """``r`` (the readings' variances, continuous first) with each frozen reading's
+        scaled by DEWEIGHT, in place."""
+        if self._deweight.size:
+            r[self._deweight] *= DEWEIGHT
+        return r
+
     def linearize_here(self, xmv: np.ndarray) -> None:
         """The output Jacobian, variances and prior an update would have used, at the
         current state under commands ``xmv``: for signatures asked of a filter that no
@@ -347,10 +354,7 @@ class _FaultAwareEKF(E.PlantEKF):
         through the plant would have no signature)."""
         s = self.filter.x
         self.hc = self._out(s[E.SLICE_X], s[E.NX:E.NX + self._nd])[1].T[E._CONT]
-        r = E._NOISE_VAR[E._CONT].copy()
-        if self._deweight.size:
-            r[self._deweight] *= DEWEIGHT
-        self.r_cont = r
+        self.r_cont = self._deweighted(E._NOISE_VAR[E._CONT].copy())
         self.prior_P = self.filter.P
         self.xmv_used = np.array(xmv, float)
 
@@ -370,8 +374,7 @@ class _FaultAwareEKF(E.PlantEKF):
 
     def _observed(self, resid, r, hc) -> None:
         self.updated = True
-        if self._deweight.size:
-            r[self._deweight] *= DEWEIGHT
+        self._deweighted(r)
         P = self.filter.P
         nxd = E.NX + self._nd
         spread = np.sum((hc @ P[:nxd, :nxd]) * hc, axis=1) + r[:NC]

@@ -113,6 +113,18 @@ def test_a_held_disturbance_signature_is_the_innovations_of_the_filter_it_enters
         assert np.allclose(sig.linear[:, :, 2 * m + nu + j], np.array(seen), rtol=1e-10, atol=1e-12), j
 
 
+def _random_filter(rng, n, m, nu, nw):
+    """A stable filter's matrices drawn at random (Phi, K, H, S, the input matrix and the
+    disturbances' directions), for the bank's tests against the densities themselves."""
+    phi = np.eye(n) * 0.85 + rng.normal(size=(n, n)) * 0.02
+    K = rng.normal(size=(n, m)) * 0.05
+    H = rng.normal(size=(m, n)) * 0.3
+    S = np.diag(rng.uniform(0.01, 4.0, m))
+    G = rng.normal(size=(n, nu)) * 0.3
+    process = rng.normal(size=(n, nw)) * 0.2
+    return phi, K, H, S, G, process
+
+
 @pytest.mark.parametrize("scans", [7, 15, 23])  # fewer onsets than the window, as many, more
 def test_the_walk_competitor_is_the_likelihood_of_the_innovations_under_that_walk(scans):
     """``GlrBank.walks`` against the Gaussian densities themselves: the whitened
@@ -125,12 +137,7 @@ def test_the_walk_competitor_is_the_likelihood_of_the_innovations_under_that_wal
     from estimation.glr import WALK_GRID
     rng = np.random.default_rng(11)
     n, m, nu, nw, window = 20, 6, 2, 3, 15
-    phi = np.eye(n) * 0.85 + rng.normal(size=(n, n)) * 0.02
-    K = rng.normal(size=(n, m)) * 0.05
-    H = rng.normal(size=(m, n)) * 0.3
-    S = np.diag(rng.uniform(0.01, 4.0, m))
-    G = rng.normal(size=(n, nu)) * 0.3
-    process = rng.normal(size=(n, nw)) * 0.2
+    phi, K, H, S, G, process = _random_filter(rng, n, m, nu, nw)
     direct = np.zeros((m, nw))
     direct[2, 1] = 3.0
     q_max = np.array([0.7, 40.0, 0.0])
@@ -182,12 +189,7 @@ def test_the_sticking_test_is_the_likelihood_of_the_innovations_under_the_valve_
     command crosses makes it the stuck-valve test, onset for onset."""
     rng = np.random.default_rng(5)
     n, m, nu, nw, window = 16, 5, 3, 2, 15
-    phi = np.eye(n) * 0.85 + rng.normal(size=(n, n)) * 0.02
-    K = rng.normal(size=(n, m)) * 0.05
-    H = rng.normal(size=(m, n)) * 0.3
-    S = np.diag(rng.uniform(0.01, 4.0, m))
-    G = rng.normal(size=(n, nu)) * 0.3
-    process = rng.normal(size=(n, nw)) * 0.2
+    phi, K, H, S, G, process = _random_filter(rng, n, m, nu, nw)
     sig = signatures(phi, K, H, S, G, window, process, np.array([True, False]), np.zeros((m, nw)))
     u = 50.0 + np.cumsum(rng.normal(size=(scans, nu)) * 1.5, axis=0)  # commands, oldest first
     bank = GlrBank(m, nu, nw, window)
