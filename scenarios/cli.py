@@ -19,6 +19,7 @@ from pydantic import ValidationError
 from asm import cli as asm_cli
 from tep_casadi import cli as plant_cli
 from tep_casadi.regulatory.closed_loop import SCAN_H
+from tep_casadi.files import DirectoryLock, remove_stale_temporaries
 from tep_casadi.simulator import MAX_RUN_H
 from estimation.whatif import SHADOW_STEP_S
 
@@ -338,6 +339,8 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
 
     if (args.campaign is None) == (args.stress is None):
         raise plant_cli.BadInput("study soundness: give exactly one of --campaign DIR and --stress N")
+    if args.resume and args.stress is None:
+        raise plant_cli.BadInput("argument --resume: only a --stress study keeps pieces to resume from")
     if args.stress is not None and args.stress < 1:
         raise plant_cli.BadInput(f"argument --stress: {args.stress} is not a positive number of proposals")
     if args.workers < 1:
@@ -371,7 +374,18 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
                 raise plant_cli.BadInput(f"argument --suite: {x} is not a file")
         loaded = stress_suites(*(() if suites is None else (tuple(suites),)))  # read before --out is made
         make_out(out)
-        result = stress_study(args.stress, args.seed, settings, args.workers, loaded)
+        with DirectoryLock(out, "soundness study") as lock:
+            if lock.took_over:
+                print(f"{out}: taking over the lock its last holder left ({lock.took_over})", file=sys.stderr)
+            remove_stale_temporaries(*(p for p in [out, *out.glob("checkpoints/**/")] if p.is_dir()))
+            result = stress_study(args.stress, args.seed, settings, args.workers, loaded, out, args.resume)
+            write(result, out)
+        if result.recomputed:
+            print(f"{out}: computed again, their kept bytes failing their hash: {', '.join(result.recomputed)}",
+                  file=sys.stderr)
+        print(markdown(result), end="")
+        print(f"written to {out}")
+        return 0
     write(result, out)
     print(markdown(result), end="")
     print(f"written to {out}")
@@ -585,6 +599,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "configurations' shadow)")
     snd.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
     snd.add_argument("--out", default=None, help="output directory (default: CAMPAIGN/soundness)")
+    snd.add_argument("--resume", action="store_true",
+                     help="--stress: go on from the episodes a stopped run of the same study finished "
+                          "(OUT/checkpoints)")
     snd.set_defaults(func=_cmd_soundness)
     step = kinds.add_parser("shadow-step", help="the shadow's 6-h prediction error at a 3.6-s and 7.2-s RK4 step "
                                                 "against 1.8 s, from every start a campaign logged")

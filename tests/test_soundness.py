@@ -63,6 +63,29 @@ def test_the_stress_command_writes_its_tables(tiny, tmp_path):
     assert "false-accept rate" in (out / "soundness.md").read_text()
     assert (out / "soundness.png").read_bytes()[:4] == b"\x89PNG"
 
+    # stopped part-way, it goes on from the episodes it finished and writes the same tables:
+    # one episode's judged proposals lost, another's instants damaged on disk
+    first = {name: (out / name).read_bytes() for name in ("proposals.jsonl", "soundness.csv", "errors.csv")}
+    kept = out / "checkpoints"
+    judged, captured = sorted((kept / "judged").glob("*.pkl")), sorted((kept / "capture").glob("*.pkl"))
+    assert len(captured) == 2 and len(judged) >= 1
+    judged[0].unlink()
+    damaged = bytearray(captured[-1].read_bytes())
+    damaged[-1] ^= 0xFF
+    captured[-1].write_bytes(bytes(damaged))
+    base = [sys.executable, "-m", "scenarios.cli", "study", "soundness", "--suite", str(tiny[0]), "--out", str(out),
+            "--workers", "1"]
+    again = subprocess.run(base + ["--stress", "12", "--seed", "3"], capture_output=True, text=True, timeout=900)
+    assert again.returncode == 2 and "pass --resume" in again.stderr and len(again.stderr.splitlines()) == 1
+    other = subprocess.run(base + ["--stress", "12", "--seed", "4", "--resume"], capture_output=True, text=True,
+                           timeout=900)
+    assert other.returncode == 2 and "another seed" in other.stderr and len(other.stderr.splitlines()) == 1
+    resumed = subprocess.run(base + ["--stress", "12", "--seed", "3", "--resume"], capture_output=True, text=True,
+                             timeout=900)
+    assert resumed.returncode == 0, resumed.stderr
+    assert captured[-1].stem.replace("__", "/") in resumed.stderr  # the damaged piece was computed again
+    assert {name: (out / name).read_bytes() for name in first} == first
+
 
 def test_a_campaigns_recorded_verdicts_are_re_judged_identically(tiny, tmp_path):
     """The study's consistency check: each recorded proposal, re-judged at the recorded
@@ -83,6 +106,7 @@ def test_a_campaigns_recorded_verdicts_are_re_judged_identically(tiny, tmp_path)
     (["--stress", "5", "--out", "x", "--horizons", "0"], "--horizons"),
     (["--stress", "5", "--out", "x", "--suite", "/nonexistent.json"], "--suite: /nonexistent.json is not a file"),
     (["--campaign", "/nonexistent"], "not a campaign directory"),
+    (["--campaign", "/nonexistent", "--resume"], "--resume: only a --stress study keeps pieces"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, message, tmp_path):
     r = subprocess.run([sys.executable, "-m", "scenarios.cli", "study", "soundness", *args], cwd=tmp_path,

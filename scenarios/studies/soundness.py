@@ -32,6 +32,7 @@ import io
 import json
 import math
 import time
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
@@ -55,6 +56,7 @@ from scenarios.configs import config
 from scenarios.model import CampaignError, Scenario, Suite, load_suite
 from scenarios.report.load import Campaign, load
 from scenarios.report.render import to_csv, to_markdown
+from scenarios.studies.checkpoint import Checkpoints
 from scenarios.stats import wilson
 from scenarios.truth import TruePlant, TrueInstant, contexts, label, watched_run
 
@@ -183,14 +185,40 @@ def _capture_job(payload: str) -> list[Instant]:
 
 
 def _capture(suite: Suite, config_name: str, pool, expect: dict[str, dict] | None = None,
-             bias_tags: tuple[str, ...] = (), fdi: bool = False) -> list[Instant]:
-    payloads = [json.dumps({"suite": suite.name, "scenario": sc.model_dump_json(by_alias=True), "seed": seed,
-                            "config": config_name, "horizon_h": suite.horizon_h, "bias_tags": list(bias_tags),
-                            **({"fdi": True} if fdi else {}),
-                            "expect": None if expect is None else expect.get(episode_key(sc.id, seed))})
-                for sc in suite.scenarios for seed in suite.seeds
-                if expect is None or episode_key(sc.id, seed) in expect]
-    return [i for part in pool.map(_capture_job, payloads) for i in part]
+             bias_tags: tuple[str, ...] = (), fdi: bool = False, kept: Checkpoints | None = None) -> list[Instant]:
+    """Every episode's instants, in the suite's order; with ``kept``, each episode's are
+    read back when an earlier run finished them and kept as soon as they are done."""
+    named = [(f"{suite.name}/{episode_key(sc.id, seed)}",
+              json.dumps({"suite": suite.name, "scenario": sc.model_dump_json(by_alias=True), "seed": seed,
+                          "config": config_name, "horizon_h": suite.horizon_h, "bias_tags": list(bias_tags),
+                          **({"fdi": True} if fdi else {}),
+                          "expect": None if expect is None else expect.get(episode_key(sc.id, seed))}))
+             for sc in suite.scenarios for seed in suite.seeds
+             if expect is None or episode_key(sc.id, seed) in expect]
+    done = _pieces(pool, _capture_job, named, kept, "capture")
+    return [i for name, _ in named for i in done[name]]
+
+
+def _pieces(pool, job, named: list[tuple[str, object]], kept: Checkpoints | None, phase: str) -> dict[str, object]:
+    """``job`` of every named argument: without ``kept``, ``pool.map``; with it, the pieces
+    an earlier run finished are read back and every other one is kept the moment it
+    returns, so that a stopped run loses at most the pieces in flight."""
+    if kept is None:
+        return dict(zip((n for n, _ in named), pool.map(job, [a for _, a in named])))
+    done: dict[str, object] = {}
+    todo = []
+    for name, arg in named:
+        piece = kept.get(phase, name)
+        if piece is None:
+            todo.append((name, arg))
+        else:
+            done[name] = piece
+    futures = {pool.submit(job, arg): name for name, arg in todo}
+    for fut in as_completed(futures):
+        done[futures[fut]] = piece = fut.result()
+        kept.put(phase, futures[fut], piece)
+        kept.tick()
+    return done
 
 
 # -- the stress set -------------------------------------------------------------------------
@@ -382,12 +410,15 @@ def _judge_job(args: tuple[list[tuple[Instant, list[Draw]]], Settings]) -> tuple
     return judged, errors
 
 
-def _judge_all(groups: list[tuple[Instant, list[Draw]]], settings: Settings, pool) -> tuple[list[Judged], list[PathError]]:
+def _judge_all(groups: list[tuple[Instant, list[Draw]]], settings: Settings, pool,
+               kept: Checkpoints | None = None) -> tuple[list[Judged], list[PathError]]:
     by_episode: dict[str, list[tuple[Instant, list[Draw]]]] = {}
     for inst, draws in groups:
         by_episode.setdefault(f"{inst.suite}/{inst.episode}", []).append((inst, draws))
+    done = _pieces(pool, _judge_job, [(name, (w, settings)) for name, w in by_episode.items()], kept, "judged")
     judged, errors = [], []
-    for j, e in pool.map(_judge_job, [(w, settings) for w in by_episode.values()]):
+    for name in by_episode:
+        j, e = done[name]
         judged += j
         errors += e
     return judged, errors
@@ -550,6 +581,7 @@ class SoundnessResult:
     recorded: int | None = None
     disagreements: tuple[str, ...] = field(default=())
     path_errors: tuple[PathError, ...] = ()  # every instant's, for pooling across studies
+    recomputed: tuple[str, ...] = ()  # kept pieces whose bytes failed their hash (computed again)
 
     @property
     def labelled_per_s(self) -> float:
@@ -562,18 +594,30 @@ def stress_suites(paths: Sequence[Path] = (BENCHMARK, BENCHMARK_V2)) -> tuple[Su
 
 
 def stress_study(n: int, seed: int, settings: Settings, workers: int = WORKERS,
-                 suites: Sequence[Path | Suite] = (BENCHMARK, BENCHMARK_V2)) -> SoundnessResult:
+                 suites: Sequence[Path | Suite] = (BENCHMARK, BENCHMARK_V2), out: Path | None = None,
+                 resume: bool = False) -> SoundnessResult:
+    """The stress set labelled and judged. With ``out``, every finished episode (its
+    instants, then its judged proposals) is kept in ``out/checkpoints``; ``resume`` goes
+    on from them, and the tables are those of an uninterrupted run, byte for byte."""
     t0 = time.perf_counter()
     loaded = [s if isinstance(s, Suite) else load_suite(s) for s in suites]
+    kept = None
+    if out is not None:
+        kept = Checkpoints(out, {"study": "soundness stress", "n": n, "seed": seed,
+                                 "settings": json.loads(json.dumps(settings.__dict__)),
+                                 "config": STRESS_CONFIG, "suites": [[s.name, s.sha256()] for s in loaded]}, resume)
+    before_s = 0.0 if kept is None else kept.wall_s()
     with worker_pool(workers) as pool:
-        instants = [i for s in loaded for i in _capture(s, STRESS_CONFIG, pool,
-                                                         bias_tags=settings.bias_tags, fdi=settings.fdi)]
+        instants = [i for s in loaded for i in _capture(s, STRESS_CONFIG, pool, bias_tags=settings.bias_tags,
+                                                         fdi=settings.fdi, kept=kept)]
         draws = stress_draws(instants, n, seed, max(settings.horizons_h + (DEFAULT.horizon_h,)))
         groups: dict[int, tuple[Instant, list[Draw]]] = {}
         for inst, d in draws:
             groups.setdefault(id(inst), (inst, []))[1].append(d)
-        judged, errors = _judge_all(list(groups.values()), settings, pool)
-    return _result(f"stress {n} seed {seed}", settings, judged, errors, len(groups), time.perf_counter() - t0)
+        judged, errors = _judge_all(list(groups.values()), settings, pool, kept)
+    result = _result(f"stress {n} seed {seed}", settings, judged, errors, len(groups),
+                     before_s + time.perf_counter() - t0)
+    return result if kept is None else replace(result, recomputed=tuple(kept.corrupt))
 
 
 def labelled_proposal(text: str) -> Proposal | None:
