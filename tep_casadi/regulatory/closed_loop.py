@@ -21,6 +21,7 @@ from tep_casadi.disturbances import STEP_H, IdvSchedule
 from tep_casadi.faults import FaultSchedule
 from tep_casadi.plant import Trip, build, chunk
 from tep_casadi.regulatory.controller import Configuration, initial_state, scan_function
+from tep_casadi.regulatory.loops import SUBSTITUTABLE
 from tep_casadi.regulatory.setpoints import SetpointChange
 from tep_casadi.simulator import NonFiniteStateError, PlantSimulator, PlantState
 
@@ -30,17 +31,24 @@ SCAN_LOOP_SIZES = (100, 10, 1)  # scans per compiled call (100 scans = 1 h)
 N_CARRIED = 7  # plant (x, vcv, an_held, an_sample, tripped), controller state, last y
 
 
-def _suffix(substeps: int, faulted: bool = False) -> str:
+def _suffix(substeps: int, faulted: bool = False, substituted: bool = False) -> str:
     """Function names: the kernel's 20 steps per scan keep the plain name, a shadow's
-    coarser scan is named by its step count, the fault layer's variant ends in _f."""
-    return ("" if substeps == STEPS_PER_SCAN else f"_{substeps}") + ("_f" if faulted else "")
+    coarser scan is named by its step count, the fault layer's variant ends in _f, the
+    variant with substituted transmitters in _s."""
+    return ("" if substeps == STEPS_PER_SCAN else f"_{substeps}") + ("_f" if faulted else "") + \
+        ("_s" if substituted else "")
 
 
 FAULT_INPUTS = ("y_offset", "y_hold", "y_held", "xmv_hold", "xmv_held")  # tep_casadi.faults.FaultInputs
+# A transmitter taken out of service: where ``y_substitute`` is set, the controller reads
+# ``y_substitute_value`` in its place (a value the caller infers, as a control room runs a
+# loop on an inferential measurement); the recorded measurement stays the transmitter's.
+SUBSTITUTE_INPUTS = ("y_substitute", "y_substitute_value")
 
 
 @lru_cache(maxsize=None)
-def closed_loop_scan(substeps: int = STEPS_PER_SCAN, faulted: bool = False) -> ca.Function:
+def closed_loop_scan(substeps: int = STEPS_PER_SCAN, faulted: bool = False,
+                     substituted: bool = False) -> ca.Function:
     """(plant carried, c, y, set-points, activation, analyzer flags, per-step inputs)
     -> (plant carried, c, y) and per-scan records. The plant makes ``substeps`` RK4
     steps per scan: 20 of 1.8 s (the kernel's step), or fewer, longer ones in a shadow.
@@ -50,7 +58,11 @@ def closed_loop_scan(substeps: int = STEPS_PER_SCAN, faulted: bool = False) -> c
     measurement is the plant's plus an offset, or a held value where a transmitter is
     frozen, and a stuck valve receives its held position instead of its command (the
     recorded XMV stays the command, as a control room sees it). The plain scan is kept
-    for runs without faults, so they are computed exactly as before."""
+    for runs without faults, so they are computed exactly as before.
+
+    ``substituted``: two more per-scan inputs (``SUBSTITUTE_INPUTS``) put transmitters
+    out of service for the controller only: it reads the given value where the mask is
+    set, and every recorded measurement stays what the transmitter reads."""
     plant = chunk(build(SCAN_H / substeps), substeps)
     ctrl = scan_function()
     names = [plant.name_in(i) for i in range(plant.n_in())]
@@ -61,8 +73,11 @@ def closed_loop_scan(substeps: int = STEPS_PER_SCAN, faulted: bool = False) -> c
     act = ca.MX.sym("activate", 2)
     gas_new = ca.MX.sym("gas_new")
     prod_new = ca.MX.sym("product_new")
-    xmv, c_next, diag = ctrl(y, c, sp, act, gas_new, prod_new)
-    ny, nu = ctrl.size1_in(0), xmv.size1()
+    ny = ctrl.size1_in(0)
+    sub_in = [ca.MX.sym(n, ny) for n in SUBSTITUTE_INPUTS] if substituted else []
+    y_read = ca.if_else(sub_in[0] > 0.5, sub_in[1], y) if substituted else y
+    xmv, c_next, diag = ctrl(y_read, c, sp, act, gas_new, prod_new)
+    nu = xmv.size1()
     fault_in = [ca.MX.sym(n, ny if n.startswith("y") else nu) for n in FAULT_INPUTS] if faulted else []
     applied = xmv
     if faulted:
@@ -75,30 +90,36 @@ def closed_loop_scan(substeps: int = STEPS_PER_SCAN, faulted: bool = False) -> c
         off, yh, yv = (ca.repmat(v, 1, substeps) for v in fault_in[:3])
         y_steps = ca.if_else(yh > 0.5, yv, y_steps + off)
     carried_in = [sym["x"], sym["vcv"], sym["an_held"], sym["an_sample"], sym["tripped"], c, y]
-    per_scan_in = [sp, act, gas_new, prod_new] + [sym[n] for n in names[6:]] + fault_in
+    per_scan_in = [sp, act, gas_new, prod_new] + [sym[n] for n in names[6:]] + fault_in + sub_in
     inputs = carried_in + per_scan_in
     in_names = ["x", "vcv", "an_held", "an_sample", "tripped", "c", "y",
-                "setpoints", "activate", "gas_new", "product_new"] + names[6:] + (list(FAULT_INPUTS) if faulted else [])
+                "setpoints", "activate", "gas_new", "product_new"] + names[6:] + (list(FAULT_INPUTS) if faulted else []) \
+        + (list(SUBSTITUTE_INPUTS) if substituted else [])
     outputs = [x_n, vcv_n, held_n, sample_n, tripped_n, c_next, y_steps[:, -1], y_steps, trip, true, xmv, diag]
     out_names = ["x_next", "vcv_next", "an_held_next", "an_sample_next", "tripped_next", "c_next", "y_next",
                  "y_steps", "trip_steps", "true_steps", "xmv", "diagnostics"]
-    return ca.Function(f"tep_closed_loop_scan{_suffix(substeps, faulted)}", inputs, outputs, in_names, out_names)
+    return ca.Function(f"tep_closed_loop_scan{_suffix(substeps, faulted, substituted)}", inputs, outputs, in_names,
+                       out_names)
 
 
 @lru_cache(maxsize=None)
-def _compiled_scans(n_scans: int, substeps: int = STEPS_PER_SCAN, faulted: bool = False) -> ca.Function:
+def _compiled_scans(n_scans: int, substeps: int = STEPS_PER_SCAN, faulted: bool = False,
+                    substituted: bool = False) -> ca.Function:
     """``n_scans`` scans in one compiled call; the carried values are returned after
     every scan (a column each), so a caller can stop at any scan without re-running.
     Found by the model's source key on a warm cache (no symbolic build)."""
-    name = f"tep_scan_states{n_scans}{_suffix(substeps, faulted)}"
+    name = f"tep_scan_states{n_scans}{_suffix(substeps, faulted, substituted)}"
+    if substituted:
+        return cached_function(name, lambda: _scan_states(n_scans, substeps, faulted, True),
+                               args=(n_scans, substeps, faulted, "substituted"))
     if not faulted:  # the key of the plain loops as before
         return cached_function(name, lambda: _scan_states(n_scans, substeps, False), args=(n_scans, substeps))
     return cached_function(name, lambda: _scan_states(n_scans, substeps, True), args=(n_scans, substeps, True))
 
 
-def _scan_states(n_scans: int, substeps: int, faulted: bool) -> ca.Function:
-    scan = closed_loop_scan(substeps, faulted)
-    suffix = _suffix(substeps, faulted)
+def _scan_states(n_scans: int, substeps: int, faulted: bool, substituted: bool = False) -> ca.Function:
+    scan = closed_loop_scan(substeps, faulted, substituted)
+    suffix = _suffix(substeps, faulted, substituted)
     loop = scan.mapaccum(f"tep_scan_loop{n_scans}{suffix}", n_scans, N_CARRIED)
     ins = [ca.MX.sym(scan.name_in(i), scan.size1_in(i), scan.size2_in(i) * (1 if i < N_CARRIED else n_scans))
            for i in range(scan.n_in())]
@@ -228,6 +249,8 @@ class ClosedLoopSimulator:
         self._loops: dict[int, BufferedFunction] = {}
         # what frozen transmitters and stuck valves hold, captured at their onsets: the run's state
         self._held: dict[int, float] = dict(self.fault_held or {})
+        # transmitters out of service for the controller: XMEAS index -> the value it reads instead
+        self._substitutes: dict[int, float] = {}
 
     @property
     def state(self) -> PlantState:
@@ -264,11 +287,42 @@ class ClosedLoopSimulator:
         sp[tags.SETPOINTS.index(name)] = value
         self.setpoints = sp
 
+    def substitute(self, name: str, value: float) -> None:
+        """From the next scan the controller reads ``value`` in place of the transmitter
+        ``name`` (one a loop measures: ``loops.SUBSTITUTABLE``); the recorded measurement
+        stays the transmitter's. Called again, it refreshes the value: a caller whose
+        value changes scan by scan advances one scan at a time."""
+        if name not in SUBSTITUTABLE:
+            raise ValueError(f"{name!r} feeds no regulatory loop (substitutable: {', '.join(SUBSTITUTABLE)})")
+        if not np.isfinite(value):
+            raise ValueError(f"substitute value for {name!r} is not finite: {value!r}")
+        self._substitutes[tags.XMEAS.index(name)] = float(value)
+
+    def restore(self, name: str) -> None:
+        """The controller reads the transmitter ``name`` again from the next scan."""
+        if self._substitutes.pop(tags.XMEAS.index(name), None) is None:
+            raise ValueError(f"{name!r} is not substituted")
+
+    @property
+    def substituted(self) -> dict[str, float]:
+        """The transmitters out of service for the controller and the values it reads."""
+        return {tags.XMEAS.names[i]: v for i, v in sorted(self._substitutes.items())}
+
     def _loop(self, n: int) -> BufferedFunction:
-        if n not in self._loops:
-            self._loops[n] = BufferedFunction(_compiled_scans(n, STEPS_PER_SCAN // self.plant.stride,
-                                                              bool(self.faults)))
-        return self._loops[n]
+        key = (n, bool(self._substitutes))
+        if key not in self._loops:
+            self._loops[key] = BufferedFunction(_compiled_scans(n, STEPS_PER_SCAN // self.plant.stride,
+                                                                bool(self.faults), *((True,) if key[1] else ())))
+        return self._loops[key]
+
+    def _substitute_args(self, n: int) -> tuple[np.ndarray, ...]:
+        """The substitution's inputs to ``n`` scans (none without a substitution)."""
+        if not self._substitutes:
+            return ()
+        mask, value = np.zeros((n, len(tags.XMEAS))), np.zeros((n, len(tags.XMEAS)))
+        for i, v in self._substitutes.items():
+            mask[:, i], value[:, i] = 1.0, v
+        return mask, value
 
     def _scans_per_call(self, scan: int, left: int) -> int:
         """The largest compiled loop that fits in ``left`` scans without crossing the
@@ -339,7 +393,7 @@ class ClosedLoopSimulator:
             out = self._loop(n)(
                 s.x, s.vcv, s.an_held, s.an_sample, 0.0, self.controller, s.y,
                 np.tile(self.setpoints, (n, 1)), np.zeros((n, 2)), gas_new[:, None], prod_new[:, None], *exo,
-                *self._fault_args(s.step // STEPS_PER_SCAN, n, s),
+                *self._fault_args(s.step // STEPS_PER_SCAN, n, s), *self._substitute_args(n),
             )
             x_n, vcv_n, held_n, sample_n, _tr, c_n, _y_last, y_steps, trip, true, xmv, diag = out
             if not np.all(np.isfinite(x_n)):

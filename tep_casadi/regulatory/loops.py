@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
+from tep_casadi import tags
+
 MIN_H = 1.0 / 60.0
 SCAN_H = 0.01  # regulatory scan: 36 s, 20 plant steps
 
@@ -80,6 +82,11 @@ LOOPS: tuple[LoopSpec, ...] = (
 )
 
 LOOP = {spec.number: spec for spec in LOOPS}
+
+# The transmitters a loop measures directly (XMEAS, in the tag table's order): the ones a
+# supervisor may take out of service for the controller (ClosedLoopSimulator.substitute).
+# Loop 19 measures a valve command and loops 14-15 the analyzers' ratios, not a transmitter.
+SUBSTITUTABLE: tuple[str, ...] = tuple(n for n in tags.XMEAS.names if n in {spec.measured for spec in LOOPS})
 
 # Constants of the strategy, with sources.
 PRODUCTION_INDEX_PER_M3H = 100.0 / 23.0  # Fp = 100 at 23.0 m3/h (p. 209)
