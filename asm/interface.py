@@ -11,10 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
-from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError
 
 from tep_casadi import tags
-from tep_casadi.regulatory.actions import Action, SetpointAction
+from tep_casadi.regulatory.actions import Action, ActionSet, ExtendedAction, SetpointAction, action_adapter
 
 MAX_PROPOSAL_CHARS = 4096  # a proposal is a few hundred characters; longer is refused unread
 
@@ -52,6 +52,16 @@ class Proposal(BaseModel):
     action: Action
 
 
+class ExtendedProposal(Proposal):
+    """A proposal of the interface with the instrument actions (``ActionSet.INSTRUMENTS``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", title="Proposal")
+    action: ExtendedAction
+
+
+_PROPOSALS = {ActionSet.BASE: Proposal, ActionSet.INSTRUMENTS: ExtendedProposal}
+
+
 @dataclass(frozen=True)
 class Reason:
     """Machine-readable: a stable code, the field it concerns, a sentence."""
@@ -64,14 +74,15 @@ class Reason:
         return {"code": self.code, "field": self.field, "detail": self.detail}
 
 
-def parse_proposal(text: str) -> Proposal | tuple[Reason, ...]:
-    """A validated proposal, or the reasons it is not one."""
+def parse_proposal(text: str, action_set: ActionSet = ActionSet.BASE) -> Proposal | tuple[Reason, ...]:
+    """A validated proposal of ``action_set``'s interface, or the reasons it is not one
+    (an action of another interface is not in this one)."""
     if not isinstance(text, str):
         return (Reason("not_text", "proposal", "the proposal must be a JSON string"),)
     if len(text) > MAX_PROPOSAL_CHARS:
         return (Reason("too_long", "proposal", f"{len(text)} characters; at most {MAX_PROPOSAL_CHARS}"),)
     try:
-        return Proposal.model_validate_json(text)
+        return _PROPOSALS[ActionSet(action_set)].model_validate_json(text)
     except ValidationError as exc:
         reasons = []
         for err in exc.errors()[:5]:
@@ -82,18 +93,18 @@ def parse_proposal(text: str) -> Proposal | tuple[Reason, ...]:
         return (Reason("not_in_interface", "proposal", str(exc)[:200]),)
 
 
-def proposal_json_schema() -> dict:
+def proposal_json_schema(action_set: ActionSet = ActionSet.BASE) -> dict:
     """JSON Schema of a proposal, for the model's tools."""
-    return Proposal.model_json_schema()
+    return _PROPOSALS[ActionSet(action_set)].model_json_schema()
 
 
-def what_if_tool_schema() -> dict:
+def what_if_tool_schema(action_set: ActionSet = ActionSet.BASE) -> dict:
     """The what-if tool's input schema: an object whose one property ``action`` is the action
     union. Providers take only ``{"type": "object"}`` at the top level of a tool schema (the
     union's own top-level ``oneOf`` is refused), so the union sits one level down; its
     ``$defs`` stay at the root, where its references point. The decision itself is parsed
     by ``parse_proposal`` as before."""
-    union = TypeAdapter(Action).json_schema()
+    union = action_adapter(action_set).json_schema()
     defs = union.pop("$defs", {})
     return {"type": "object", "properties": {"action": union}, "required": ["action"],
             "additionalProperties": False, "$defs": defs}

@@ -98,7 +98,11 @@ class ShadowContext:
                 "an_held": st.an_held.tolist(), "an_sample": st.an_sample.tolist(), "y": st.y.tolist(),
                 "true": st.true.tolist(), "controller": self.controller.tolist(), "setpoints": self.setpoints.tolist(),
                 "w_held": None if self.w_held is None else np.asarray(self.w_held).tolist(),
-                "validator": {"last_move_h": dict(self.validator.last_move_h), "accepted": self.validator.accepted},
+                "validator": {"last_move_h": dict(self.validator.last_move_h), "accepted": self.validator.accepted,
+                              # the instrument actions' state only once one was taken: a log reads as before
+                              **({"substituted": list(self.validator.substituted),
+                                  "last_substitution_h": dict(self.validator.last_substitution_h)}
+                                 if self.validator.last_substitution_h else {})},
                 "active": {k: bool(v) for k, v in self.active.items()},
                 # the step only when it is not the kernel's: a log at 1.8 s reads as before
                 **({} if self.step_s == KERNEL_STEP_S else {"step_s": self.step_s}),
@@ -115,7 +119,8 @@ class ShadowContext:
                            an_sample=arr("an_sample"), trip=Trip.NONE, trip_step=None, y=arr("y"), true=arr("true"))
         v = d["validator"]
         return cls(start, arr("controller"), arr("setpoints"), None if d["w_held"] is None else arr("w_held"),
-                   ValidatorState(dict(v["last_move_h"]), int(v["accepted"])), dict(d["active"]), float(d["time_h"]),
+                   ValidatorState(dict(v["last_move_h"]), int(v["accepted"]), tuple(v.get("substituted", ())),
+                                  dict(v.get("last_substitution_h", {}))), dict(d["active"]), float(d["time_h"]),
                    float(d.get("step_s", KERNEL_STEP_S)),  # logs before the step was a setting: 1.8 s
                    HeldFaults(tuple(HeldFault.from_dict(f) for f in d.get("faults", ()))),
                    tuple(SetpointChange(c["name"], float(c["value"]), float(c["time_h"]))

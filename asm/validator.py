@@ -27,8 +27,9 @@ from typing import Callable
 from asm.interface import ACTION_BUDGET, COOLDOWN_H, MAX_MOVE, Proposal, Reason
 from estimation.whatif import SHADOW_STEP_S, Outcome
 from tep_casadi import tags
-from tep_casadi.regulatory.actions import (ActivateAction, NoAction, ProcedureAction, SetpointAction,
-                                           ShutdownAction, setpoint_changes)
+from tep_casadi.regulatory.actions import (ActivateAction, NoAction, ProcedureAction, RestoreAction, SetpointAction,
+                                           ShutdownAction, SubstituteAction, setpoint_changes)
+from tep_casadi.regulatory.loops import SUBSTITUTABLE
 
 
 class ValidatorMode(str, Enum):
@@ -84,12 +85,20 @@ class ValidatorSettings:
     deviation_pressure_kpa: float = 154.0
     deviation_temperature_c: float = 0.7
     deviation_level_pct: float = 24.0
+    # the instrument actions (ActionSet.INSTRUMENTS): how many transmitters may be out of
+    # service at once (one: two inferred loops at once lean on one estimate twice), and how
+    # long after a substitution or restoration of a tag before the next of that tag (the
+    # per-set-point cooldown's settling time: the loop has moved onto its new reading)
+    max_substituted: int = 1
+    substitution_cooldown_h: float = COOLDOWN_H
 
 
 @dataclass(frozen=True)
 class ValidatorState:
     last_move_h: dict[str, float] = field(default_factory=dict)  # per set-point
     accepted: int = 0
+    substituted: tuple[str, ...] = ()  # transmitters out of service, in the order they were taken out
+    last_substitution_h: dict[str, float] = field(default_factory=dict)  # per tag: substituted or restored
 
 
 @dataclass(frozen=True)
@@ -132,6 +141,8 @@ def static_reasons(p: Proposal, settings: ValidatorSettings, state: ValidatorSta
         if move > MAX_MOVE[a.setpoint] + 1e-9:
             reasons.append(Reason("move_too_large", "action.value",
                                   f"{a.setpoint} moves {move:g} {t.unit}; at most {MAX_MOVE[a.setpoint]:g} per move"))
+    if isinstance(a, (SubstituteAction, RestoreAction)):
+        reasons += _instrument_reasons(a, settings, state, now_h)
     exempt = is_reversion(a, reversion)
     for name in setpoint_changes(a, setpoints):
         if exempt:
@@ -140,6 +151,30 @@ def static_reasons(p: Proposal, settings: ValidatorSettings, state: ValidatorSta
         if last is not None and now_h - last < settings.cooldown_h - 1e-9:
             reasons.append(Reason("cooldown", "action", f"{name} was moved {now_h - last:.2f} h ago; "
                                                         f"wait {settings.cooldown_h:g} h between moves"))
+    return reasons
+
+
+def _instrument_reasons(a: SubstituteAction | RestoreAction, settings: ValidatorSettings, state: ValidatorState,
+                        now_h: float) -> list[Reason]:
+    """The instrument actions' static rules: only a transmitter a loop reads, not one
+    already out, at most ``max_substituted`` at once; a restoration only of a substituted
+    one; the per-tag cooldown."""
+    reasons = []
+    if isinstance(a, SubstituteAction):
+        if a.tag not in SUBSTITUTABLE:
+            reasons.append(Reason("feeds_no_loop", "action.tag", f"no regulatory loop reads {a.tag} "
+                                                                 f"(substitutable: {', '.join(SUBSTITUTABLE)})"))
+        elif a.tag in state.substituted:
+            reasons.append(Reason("already_substituted", "action.tag", f"{a.tag} is already out of service"))
+        elif len(state.substituted) >= settings.max_substituted:
+            reasons.append(Reason("substitution_limit", "action", f"{', '.join(state.substituted)} already out of "
+                                                                  f"service; at most {settings.max_substituted} at once"))
+    elif a.tag not in state.substituted:
+        reasons.append(Reason("not_substituted", "action.tag", f"{a.tag} is not out of service"))
+    last = state.last_substitution_h.get(a.tag)
+    if last is not None and now_h - last < settings.substitution_cooldown_h - 1e-9:
+        reasons.append(Reason("cooldown", "action", f"{a.tag} was substituted or restored {now_h - last:.2f} h ago; "
+                                                    f"wait {settings.substitution_cooldown_h:g} h"))
     return reasons
 
 
@@ -220,6 +255,12 @@ def _count(p: Proposal, state: ValidatorState, now_h: float, setpoints: dict[str
     moved = dict(state.last_move_h)
     for name in setpoint_changes(p.action, setpoints):
         moved[name] = now_h
+    a = p.action
+    if isinstance(a, (SubstituteAction, RestoreAction)):
+        out = (state.substituted + (a.tag,) if isinstance(a, SubstituteAction)
+               else tuple(t for t in state.substituted if t != a.tag))
+        return replace(state, accepted=state.accepted + 1, substituted=out,
+                       last_substitution_h={**state.last_substitution_h, a.tag: now_h})
     return replace(state, last_move_h=moved, accepted=state.accepted + 1)
 
 

@@ -1,8 +1,13 @@
 """A transmitter taken out of service for the controller (ClosedLoopSimulator.substitute):
 its loop reads the value given in its place, the record keeps what the transmitter reads,
-and only the loops' own transmitters can be substituted."""
+and only the loops' own transmitters can be substituted. At the ASM layer, the instrument
+actions (substitute, restore) belong to their own interface, and the validator's static
+rules refuse each misuse with a reason."""
 
 from __future__ import annotations
+
+import hashlib
+import json
 
 import numpy as np
 import pytest
@@ -65,3 +70,93 @@ def test_only_a_loops_own_transmitter_can_be_substituted():
         sim.substitute("reactor_pressure", float("nan"))
     with pytest.raises(ValueError, match="'reactor_level' is not substituted"):
         sim.restore("reactor_level")
+
+
+# -- the instrument actions at the ASM layer: parsed by interface, refused by static rules --
+
+def _proposal(kind: str, tag: str):
+    from asm.interface import parse_proposal
+    from tep_casadi.regulatory.actions import ActionSet
+
+    p = parse_proposal(json.dumps({"diagnosis": "sensor_fault", "action": {"kind": kind, "tag": tag}}),
+                       ActionSet.INSTRUMENTS)
+    assert not isinstance(p, tuple), p
+    return p
+
+
+def _judge(p, state=None, now_h=10.0):
+    from asm.validator import ValidatorSettings, ValidatorState, validate
+
+    sp = dict(zip(tags.SETPOINTS.names, tags.SETPOINTS.base_vector()))
+    verdict, after = validate(p, ValidatorSettings(), state or ValidatorState(), now_h, sp,
+                              {"trims": False, "overrides": False})
+    return verdict, after
+
+
+def test_the_first_two_suites_interface_has_no_instrument_action():
+    """The base interface (the one the frozen suites ran) refuses them as it always did,
+    and its schemas are the bytes they were before the instrument actions existed."""
+    from asm.interface import parse_proposal, proposal_json_schema, what_if_tool_schema
+
+    text = json.dumps({"diagnosis": "sensor_fault", "action": {"kind": "substitute", "tag": "reactor_pressure"}})
+    reasons = parse_proposal(text)
+    assert isinstance(reasons, tuple) and reasons[0].code == "not_in_interface" and "'shutdown'" in reasons[0].detail
+    digest = lambda d: hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()  # noqa: E731
+    assert digest(proposal_json_schema()) == "cc568d7d2063840e3cf678a94cca5b880925060337bfc43094f132648974f54e"
+    assert digest(what_if_tool_schema()) == "2e84047f669fb9d2ff441d6b50906e266ce1b05fee0b13829d417cd5f8f41d89"
+    kinds = {d["properties"]["kind"]["const"] for d in proposal_json_schema("instruments")["$defs"].values()
+             if "kind" in d.get("properties", {})}
+    assert {"substitute", "restore"} <= kinds
+    bad = parse_proposal(json.dumps({"diagnosis": "sensor_fault", "action": {"kind": "restore", "tag": "nope"}}),
+                         "instruments")
+    assert isinstance(bad, tuple) and "unknown transmitter 'nope'" in bad[0].detail
+
+
+def test_a_substitution_is_accepted_counted_and_restored():
+    verdict, state = _judge(_proposal("substitute", "reactor_pressure"))
+    assert verdict.accepted and state.substituted == ("reactor_pressure",) and state.accepted == 1
+    verdict, state = _judge(_proposal("restore", "reactor_pressure"), state, now_h=11.0)
+    assert verdict.accepted and state.substituted == () and state.accepted == 2
+
+
+def test_a_transmitter_no_loop_reads_is_refused():
+    verdict, state = _judge(_proposal("substitute", "recycle_flow"))
+    assert not verdict.accepted and [r.code for r in verdict.reasons] == ["feeds_no_loop"]
+    assert state.substituted == ()
+
+
+def test_substituting_twice_is_refused():
+    _, state = _judge(_proposal("substitute", "reactor_pressure"))
+    verdict, _ = _judge(_proposal("substitute", "reactor_pressure"), state, now_h=12.0)
+    assert [r.code for r in verdict.reasons] == ["already_substituted"]
+
+
+def test_a_second_transmitter_beyond_the_limit_is_refused():
+    _, state = _judge(_proposal("substitute", "reactor_pressure"))
+    verdict, _ = _judge(_proposal("substitute", "stripper_level"), state, now_h=12.0)
+    assert [r.code for r in verdict.reasons] == ["substitution_limit"]
+    assert "at most 1 at once" in verdict.reasons[0].detail
+
+
+def test_restoring_a_transmitter_that_is_in_service_is_refused():
+    verdict, _ = _judge(_proposal("restore", "reactor_level"))
+    assert [r.code for r in verdict.reasons] == ["not_substituted"]
+
+
+def test_a_restoration_inside_the_cooldown_is_refused():
+    _, state = _judge(_proposal("substitute", "reactor_pressure"))
+    verdict, _ = _judge(_proposal("restore", "reactor_pressure"), state, now_h=10.2)
+    assert [r.code for r in verdict.reasons] == ["cooldown"]
+
+
+def test_the_instrument_state_is_logged_only_once_an_instrument_action_was_taken():
+    from asm.protocol import ShadowContext
+    from asm.validator import ValidatorState
+
+    sim = _sim()
+    base = ShadowContext(sim.state, sim.controller, sim.setpoints, None, ValidatorState(), {"trims": False}, 0.0)
+    assert set(base.as_dict()["validator"]) == {"last_move_h", "accepted"}  # the logs of the frozen suites
+    _, state = _judge(_proposal("substitute", "reactor_pressure"))
+    ctx = ShadowContext(sim.state, sim.controller, sim.setpoints, None, state, {"trims": False}, 10.0)
+    back = ShadowContext.from_dict(json.loads(json.dumps(ctx.as_dict())))
+    assert back.validator == state

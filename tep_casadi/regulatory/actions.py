@@ -109,14 +109,55 @@ class ShutdownAction(_Action):
     kind: Literal["shutdown"]
 
 
+def _known_transmitter(v: str) -> str:
+    if v not in tags.XMEAS.names:
+        raise ValueError(f"unknown transmitter {v!r}")
+    return v
+
+
+class SubstituteAction(_Action):
+    """Take a transmitter out of service for its loop, which then reads the operator's
+    estimate of the variable (ClosedLoopSimulator.substitute). Which transmitters may be,
+    how many at once and how often is the ASM layer's to check; a transmitter no loop
+    reads is refused there with a reason, not here."""
+
+    kind: Literal["substitute"]
+    tag: str
+    _known = field_validator("tag")(_known_transmitter)
+
+
+class RestoreAction(_Action):
+    """Put a substituted transmitter back in service for its loop."""
+
+    kind: Literal["restore"]
+    tag: str
+    _known = field_validator("tag")(_known_transmitter)
+
+
+class ActionSet(str, Enum):
+    """The interface's kinds: ``base``, the five of the first two suites (their
+    interface, frozen with them), or ``instruments``, those and substitute/restore."""
+
+    BASE = "base"
+    INSTRUMENTS = "instruments"
+
+
 Action = Annotated[Union[SetpointAction, ActivateAction, ProcedureAction, NoAction, ShutdownAction],
                    Field(discriminator="kind")]
-_ADAPTER = TypeAdapter(Action)
+ExtendedAction = Annotated[Union[SetpointAction, ActivateAction, ProcedureAction, NoAction, ShutdownAction,
+                                 SubstituteAction, RestoreAction], Field(discriminator="kind")]
+INSTRUMENT_KINDS = ("substitute", "restore")
+_ADAPTERS = {ActionSet.BASE: TypeAdapter(Action), ActionSet.INSTRUMENTS: TypeAdapter(ExtendedAction)}
 
 
-def parse_action(text: str) -> Action:
+def action_adapter(action_set: ActionSet = ActionSet.BASE) -> TypeAdapter:
+    """The validator (and JSON Schema) of one interface's actions."""
+    return _ADAPTERS[ActionSet(action_set)]
+
+
+def parse_action(text: str, action_set: ActionSet = ActionSet.BASE) -> Action:
     """Validate an action's JSON (pydantic errors name what is wrong)."""
-    return _ADAPTER.validate_json(text)
+    return action_adapter(action_set).validate_json(text)
 
 
 def _clamp(name: str, v: float) -> float:
