@@ -35,17 +35,19 @@ from asm.validator import (Recheck, ValidatorMode, ValidatorSettings, ValidatorS
 from estimation.ekf import Estimate, PlantEKF, filter_record
 from estimation.fdi import FdiEstimator, FdiSettings, IsolatedFault
 from estimation.residuals import GUARD_H, WINDOW_H, ResidualMonitor
-from estimation.whatif import Outcome, shadow_loop, state_from_estimate
+from estimation.whatif import Outcome, effective_faults, estimated_reading, shadow_loop, state_from_estimate
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.faults import FaultKind, HeldFault, HeldFaults
-from tep_casadi.regulatory.actions import Action, SetpointAction, ShutdownAction, apply, later_steps
+from tep_casadi.regulatory.actions import (Action, ActionSet, RestoreAction, SetpointAction, ShutdownAction,
+                                           SubstituteAction, apply, later_steps)
 from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN, ClosedLoopSimulator, ScanRecord
 from tep_casadi.regulatory.setpoints import SetpointChange
 from tep_casadi.simulator import NonFiniteStateError, PlantState
 
 
 MAX_STRETCH_SCANS = 100  # one compiled call at most (1 h): an alarm's invocation discards the rest
+INSTRUMENT_ACTIONS = (SubstituteAction, RestoreAction)
 # A bias state is taken for a fault when its estimate is beyond this many standard
 # deviations from zero: the 3-sigma limit of a Shewhart chart (Montgomery, Introduction to
 # Statistical Quality Control, the statistical basis of the control chart): a Gaussian
@@ -71,6 +73,10 @@ class ShadowSource(Protocol):
     def instrument_health(self) -> tuple[IsolatedFault, ...]:
         """The faults the operator's estimator has isolated, for the summary (none: it
         isolates nothing, or doubts no instrument)."""
+
+    def inferred(self, tag: str) -> float:
+        """The variable a transmitter measures as the start has it now: what a loop reads
+        while its transmitter is substituted (the instrument actions)."""
 
 
 class EstimatedStart:
@@ -129,6 +135,9 @@ class EstimatedStart:
     def instrument_health(self) -> tuple[IsolatedFault, ...]:
         return ()
 
+    def inferred(self, tag: str) -> float:
+        return estimated_reading(self._est, tag)
+
 
 class IsolatingStart:
     """The operator's start with fault isolation (``estimation.fdi.FdiEstimator``): the
@@ -173,6 +182,10 @@ class IsolatingStart:
 
     def instrument_health(self) -> tuple[IsolatedFault, ...]:
         return self._fdi.isolated()
+
+    def inferred(self, tag: str) -> float:
+        """The corrected estimate's value: with the transmitter's isolated fault taken out."""
+        return estimated_reading(self._fdi.estimate(), tag)
 
 
 class AttemptEntry(TypedDict, total=False):
@@ -273,7 +286,9 @@ def _action_path(start: PlantState, controller: np.ndarray, setpoints: np.ndarra
             loop.set_setpoint(c.name, c.value)
     current = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
     later = tuple(c for c in due if c.time_h > loop.time_h + 1e-9) + later_steps(action, current, loop.time_h)
-    if apply(action, loop):
+    # an instrument action moves nothing here: its effect is in ``faults`` (its effective
+    # ones, from the start: the expectation's few minutes of latency under the old ones aside)
+    if not isinstance(action, INSTRUMENT_ACTIONS) and apply(action, loop):
         return np.empty(0), np.empty((0, len(tags.XMEAS)))
     try:
         rest = loop.run(int(round((horizon_h - latency_h) / SCAN_H)), later)
@@ -353,14 +368,17 @@ def _active(controller: np.ndarray) -> dict[str, bool]:
 
 def run_loop(sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], supervisor: Supervisor,
              settings: ValidatorSettings, policy: InvocationPolicy, source: ShadowSource, n_scans: int,
-             operating_target: bool = True, max_stretch_scans: int = MAX_STRETCH_SCANS) -> LoopRun:
+             operating_target: bool = True, max_stretch_scans: int = MAX_STRETCH_SCANS,
+             action_set: ActionSet = ActionSet.BASE) -> LoopRun:
     """Run ``n_scans`` scans of ``sim`` (a closed loop on the 36-s grid) with the layer on
     top: scheduled set-point ``changes``, ``supervisor`` judged by the validator under
     ``settings``, invoked by ``policy``, shadows started by ``source``. Stops at a trip or
     an ordered shutdown. ``max_stretch_scans``: scans per compiled call at most (1: scan
-    by scan, the unfused loop; the run is the same either way). The loop itself is
+    by scan, the unfused loop; the run is the same either way). ``action_set``: the
+    interface's kinds (the base five, or with the instrument actions). The loop itself is
     ``LoopSession``; this drives it with ``supervisor``."""
-    session = LoopSession(sim, changes, settings, policy, source, n_scans, operating_target, max_stretch_scans)
+    session = LoopSession(sim, changes, settings, policy, source, n_scans, operating_target, max_stretch_scans,
+                          action_set)
     while session.request is not None:
         session.answer(supervisor.propose(session.request))
     return session.run
@@ -376,9 +394,9 @@ class LoopSession:
 
     def __init__(self, sim: ClosedLoopSimulator, changes: Sequence[SetpointChange], settings: ValidatorSettings,
                  policy: InvocationPolicy, source: ShadowSource, n_scans: int, operating_target: bool = True,
-                 max_stretch_scans: int = MAX_STRETCH_SCANS) -> None:
+                 max_stretch_scans: int = MAX_STRETCH_SCANS, action_set: ActionSet = ActionSet.BASE) -> None:
         self._attempts: list[AttemptEntry] = []
-        self._state = _LoopState(sorted(changes, key=lambda s: s.time_h))
+        self._state = _LoopState(sorted(changes, key=lambda s: s.time_h), action_set=ActionSet(action_set))
         self._steps = _loop(sim, self._state, settings, policy, source, n_scans, operating_target,
                             max_stretch_scans, self._attempts.append)
         self.request: Request | None = None
@@ -438,6 +456,7 @@ class _LoopState:
     transcripts: list[Transcript] = field(default_factory=list)
     accepted: int = 0
     rejected: int = 0
+    action_set: ActionSet = ActionSet.BASE  # the interface's kinds, which the proposals are parsed against
     faults: int = 0
     shutdown: bool = False
     done: int = 0  # scans run
@@ -459,15 +478,25 @@ class _Invocation:
     active: dict[str, bool]
 
 
-def _effect(st: _LoopState, sim: ClosedLoopSimulator) -> bool:
+def _effect(st: _LoopState, sim: ClosedLoopSimulator, source: ShadowSource) -> bool:
     """The action taking effect: scheduled set-point changes now due, and the accepted
     action once its decision latency has passed (a staged procedure's later stages join the
-    schedule as the layer's commitments). True: an ordered shutdown has ended the run."""
+    schedule as the layer's commitments; a substitution's loop reads ``source``'s value of
+    the variable from then on, refreshed every scan by ``_scans``). True: an ordered
+    shutdown has ended the run."""
     now = sim.time_h
     while st.changes and st.changes[0].time_h <= now + 1e-9:
         c = st.changes.pop(0)
         st.commitments = [x for x in st.commitments if x is not c]
         sim.set_setpoint(c.name, c.value)
+    if st.pending is not None and now >= st.pending[0] - 1e-9 and isinstance(st.pending[1], INSTRUMENT_ACTIONS):
+        action = st.pending[1]
+        st.pending = None
+        if isinstance(action, SubstituteAction):
+            sim.substitute(action.tag, source.inferred(action.tag))
+        else:
+            sim.restore(action.tag)
+        return False
     if st.pending is not None and now >= st.pending[0] - 1e-9:
         current = dict(zip(tags.SETPOINTS.names, sim.setpoints.tolist()))
         staged = list(later_steps(st.pending[1], current, now))
@@ -505,6 +534,8 @@ def _scans(st: _LoopState, sim: ClosedLoopSimulator, source: ShadowSource, polic
     now = sim.time_h
     setpoints = sim.setpoints.copy()
     controller = sim.controller.copy()
+    for tag in sim.substituted:  # a substituted loop reads the estimate as it stands (a stretch is a scan)
+        sim.substitute(tag, source.inferred(tag))
     fused = sim.advance(stretch, keep_ends=True)
     for i in range(len(fused.scan_steps)):
         st.snaps.append(_Snapshot(now, source.snapshot(), controller, setpoints))
@@ -578,7 +609,7 @@ def _verdict(st: _LoopState, reply: Reply, call: _Invocation,
         record.update(accepted=False, held=True, reasons=[reply.fault.as_dict()])
         ok = False
     else:
-        parsed = parse_proposal(reply.text)
+        parsed = parse_proposal(reply.text, st.action_set)
         if isinstance(parsed, tuple):
             ok, reasons = False, parsed
         else:
@@ -604,7 +635,9 @@ def _schedule(st: _LoopState, sim: ClosedLoopSimulator, call: _Invocation, actio
     trajectory = settings.mode is ValidatorMode.TRAJECTORY
     ctx = call.context
     path = _action_path(ctx.start, ctx.controller, sim.setpoints, action, policy.latency_h, settings.horizon_h,
-                        ctx.w_held, settings.shadow_step_s, ctx.faults, ctx.commitments if trajectory else ())
+                        ctx.w_held, settings.shadow_step_s,
+                        effective_faults(action, ctx.faults, ctx.validator.substituted),
+                        ctx.commitments if trajectory else ())
     moved_from = call.setpoints[action.setpoint] if isinstance(action, SetpointAction) else None
     st.taken.append(_Taken(call.now_h, action.model_dump(mode="json"), *path, moved_from,
                            is_reversion(action, call.reversion)))
@@ -656,10 +689,10 @@ def _loop(sim: ClosedLoopSimulator, st: _LoopState, settings: ValidatorSettings,
     monitor = ResidualMonitor()
     residual_steps = int(round((WINDOW_H + GUARD_H + 1.0) / SCAN_H))
     while st.done < n_scans:
-        if _effect(st, sim):
+        if _effect(st, sim, source):
             break
-        stretch = _stretch(min(n_scans - st.done, max_stretch_scans), sim.step, st.changes, st.pending, policy,
-                           st.invocation)
+        stretch = _stretch(min(n_scans - st.done, 1 if sim.substituted else max_stretch_scans), sim.step,
+                           st.changes, st.pending, policy, st.invocation)
         invoked = _scans(st, sim, source, policy, stretch, window)
         if sim.tripped:
             break

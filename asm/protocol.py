@@ -134,7 +134,7 @@ class ShadowContext:
         standing commitments due in every rollout (the trajectory validator's shadow)."""
         scheduled = self._scheduled(with_commitments)
         return lambda action: predict(self.start, self.controller, self.setpoints, action, horizon_h, self.w_held,
-                                      self.step_s, self.faults, scheduled)
+                                      self.step_s, self.faults, scheduled, self.validator.substituted)
 
     def batch_predictor(self, horizon_h: float,
                         with_commitments: bool = False) -> Callable[[Sequence[Action | None]], list[Outcome]]:
@@ -142,4 +142,5 @@ class ShadowContext:
         for bit what ``predictor`` gives each alone)."""
         scheduled = self._scheduled(with_commitments)
         return lambda actions: roll_out_batch(self.start, self.controller, self.setpoints, list(actions), horizon_h,
-                                              self.w_held, self.step_s, self.faults, scheduled)
+                                              self.w_held, self.step_s, self.faults, scheduled,
+                                              self.validator.substituted)

@@ -40,13 +40,14 @@ class ValidatorMode(str, Enum):
 
 
 def shadow_judged(action: object, mode: ValidatorMode) -> bool:
-    """Whether ``mode`` sends ``action`` to the shadow: set-point changes and activations in
-    ``full`` (a procedure gets the static checks only, as in the paper), procedures too in
+    """Whether ``mode`` sends ``action`` to the shadow: set-point changes, activations and
+    the instrument actions (the shadow's loop on its own value of the variable) in ``full``
+    (a procedure gets the static checks only, as in the paper), procedures too in
     ``trajectory`` (their whole staged sequence), nothing in the ablations."""
     if mode is ValidatorMode.FULL:
-        return isinstance(action, (SetpointAction, ActivateAction))
+        return isinstance(action, (SetpointAction, ActivateAction, SubstituteAction, RestoreAction))
     if mode is ValidatorMode.TRAJECTORY:
-        return isinstance(action, (SetpointAction, ActivateAction, ProcedureAction))
+        return isinstance(action, (SetpointAction, ActivateAction, ProcedureAction, SubstituteAction, RestoreAction))
     return False
 
 

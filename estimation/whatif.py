@@ -20,7 +20,7 @@ from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.faults import HeldFaults
-from tep_casadi.regulatory.actions import Action, apply, later_steps
+from tep_casadi.regulatory.actions import Action, RestoreAction, SubstituteAction, apply, later_steps
 from tep_casadi.regulatory.closed_loop import (SCAN_H, STEPS_PER_SCAN, ClosedLoopSimulator,
                                                ScanRecord, activated)
 from tep_casadi.regulatory.setpoints import SetpointChange
@@ -96,13 +96,29 @@ def outcome(loop: ClosedLoopSimulator, rec: ScanRecord, start_step: int) -> Outc
     )
 
 
+def effective_faults(action: Action | None, faults: HeldFaults, substituted: Sequence[str] = ()) -> HeldFaults:
+    """The faults a shadow's loop is affected by under ``action``: a loop on a substituted
+    transmitter reads its estimate of the variable, which in the shadow is the shadow's
+    own value of it, so that transmitter's fault no longer reaches the loop. ``substituted``:
+    the transmitters out of service now; a substitution adds its tag, a restoration puts
+    its transmitter (and its fault) back."""
+    out = set(substituted)
+    if isinstance(action, SubstituteAction):
+        out.add(action.tag)
+    elif isinstance(action, RestoreAction):
+        out.discard(action.tag)
+    return faults.without_sensors(out) if out else faults
+
+
 def roll_out(loop: ClosedLoopSimulator, action: Action | None, horizon_h: float,
              scheduled: Sequence[SetpointChange] = ()) -> Outcome:
     """Apply ``action`` (None: hold) to a closed loop and run it ``horizon_h`` hours;
-    ``scheduled``: set-point changes already committed, due whatever the action."""
+    ``scheduled``: set-point changes already committed, due whatever the action. An
+    instrument action moves no set-point: its effect is the loop's faults
+    (``effective_faults``), which the caller built the loop with."""
     start = loop.state.step
     later: tuple[SetpointChange, ...] = tuple(scheduled)
-    if action is not None:
+    if action is not None and not isinstance(action, (SubstituteAction, RestoreAction)):
         current = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
         later = tuple(scheduled) + later_steps(action, current, loop.state.time_h)
         if apply(action, loop):
@@ -151,7 +167,7 @@ def _plan(action: Action | None, controller: np.ndarray, setpoints: np.ndarray, 
     """The inputs ``roll_out`` gives the loop, scan by scan (its order of application)."""
     inputs = _Inputs(controller, setpoints)
     later: list[SetpointChange] = sorted(scheduled, key=lambda c: c.time_h)
-    if action is not None:
+    if action is not None and not isinstance(action, (SubstituteAction, RestoreAction)):
         current = dict(zip(tags.SETPOINTS.names, inputs.setpoints.tolist()))
         later = sorted(list(scheduled) + list(later_steps(action, current, step * STEP_H)), key=lambda c: c.time_h)
         if apply(action, inputs):
@@ -169,14 +185,15 @@ def _plan(action: Action | None, controller: np.ndarray, setpoints: np.ndarray, 
 def roll_out_batch(start: PlantState, controller: np.ndarray, setpoints: np.ndarray,
                    actions: Sequence[Action | None], horizon_h: float = DEFAULT_HORIZON_H,
                    w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S,
-                   faults: HeldFaults = HeldFaults(), scheduled: Sequence[SetpointChange] = ()) -> list[Outcome]:
+                   faults: HeldFaults = HeldFaults(), scheduled: Sequence[SetpointChange] = (),
+                   substituted: Sequence[str] = ()) -> list[Outcome]:
     """``predict`` for many actions from one start, in one call: one shadow, its inputs
     built once for the whole horizon, each copy run through the same compiled loops
     (an hour of scans per call) until it trips. Bit for bit what ``predict`` gives each
     action alone (tests/test_fused.py). CasADi's ``map`` over the copies was measured
     slower here (docs/benchmark.md, "Batched rollouts") and cannot drop a copy that trips."""
     return roll_out_horizons(start, controller, setpoints, actions, (horizon_h,), w_held, step_s, faults,
-                             scheduled)[0]
+                             scheduled, substituted=substituted)[0]
 
 
 @dataclass(frozen=True)
@@ -193,7 +210,7 @@ def batched_paths(start: PlantState, controller: np.ndarray, setpoints: np.ndarr
                   actions: Sequence[Action | None], horizon_h: float, w_held: np.ndarray | None = None,
                   step_s: float = SHADOW_STEP_S, faults: HeldFaults = HeldFaults(),
                   scheduled: Sequence[SetpointChange] = (),
-                  loop: ClosedLoopSimulator | None = None) -> list[ShadowPath | None]:
+                  loop: ClosedLoopSimulator | None = None, substituted: Sequence[str] = ()) -> list[ShadowPath | None]:
     """The shadow under each action from one start (None where the action is a shutdown):
     one shadow, its inputs built once for the whole horizon, each copy run through the
     same compiled loops (an hour of scans per call) until it trips. Its own loop over the
@@ -205,7 +222,25 @@ def batched_paths(start: PlantState, controller: np.ndarray, setpoints: np.ndarr
     ``loop``: run copies of this closed loop instead of a shadow (the benchmark's true
     plant, resumed at ``start``: every copy sees its disturbances and noise); none of its
     faults may capture a value inside the horizon (a frozen reading or a stuck valve held
-    from an onset depends on the copy's own path)."""
+    from an onset depends on the copy's own path).
+
+    ``substituted``: the transmitters out of service now; the actions whose loops see
+    other faults for it (an instrument action's, ``effective_faults``) run as batches of
+    their own, one per set of faults."""
+    own = [effective_faults(a, faults, substituted) for a in actions]
+    if any(f != faults for f in own):
+        if loop is not None:
+            raise ValueError("an instrument action on the true plant needs the operator's estimate: "
+                             "run it in the ASM loop")
+        groups: dict[HeldFaults, list[int]] = {}
+        for i, f in enumerate(own):
+            groups.setdefault(f, []).append(i)
+        paths: list[ShadowPath | None] = [None] * len(actions)
+        for f, idx in groups.items():
+            for i, path in zip(idx, batched_paths(start, controller, setpoints, [actions[i] for i in idx], horizon_h,
+                                                   w_held, step_s, f, scheduled), strict=True):
+                paths[i] = path
+        return paths
     n_scans = int(round(horizon_h / SCAN_H))
     plans = [_plan(a, controller, setpoints, start.step, n_scans, scheduled) for a in actions]
     if loop is None:
@@ -252,13 +287,13 @@ def roll_out_horizons(start: PlantState, controller: np.ndarray, setpoints: np.n
                       actions: Sequence[Action | None], horizons_h: Sequence[float],
                       w_held: np.ndarray | None = None, step_s: float = SHADOW_STEP_S,
                       faults: HeldFaults = HeldFaults(), scheduled: Sequence[SetpointChange] = (),
-                      loop: ClosedLoopSimulator | None = None) -> list[list[Outcome]]:
+                      loop: ClosedLoopSimulator | None = None, substituted: Sequence[str] = ()) -> list[list[Outcome]]:
     """``roll_out_batch`` at several horizons at once (outcomes[h][a]): the shadow is
     deterministic and does not depend on its horizon, so a shorter horizon's rollout is
     the first part of the longest one, which alone is run (``batched_paths``: the
     scheduled changes and the loop)."""
     paths = batched_paths(start, controller, setpoints, actions, max(horizons_h), w_held, step_s, faults,
-                          scheduled, loop)
+                          scheduled, loop, substituted)
     stride = shadow_stride(step_s) if loop is None else loop.plant.stride
     return path_outcomes(paths, start, horizons_h, stride)
 
@@ -310,12 +345,23 @@ def shadow_loop(start: PlantState, controller: np.ndarray, setpoints: np.ndarray
 def predict(estimate: PlantState, controller: np.ndarray, setpoints: np.ndarray, action: Action | None,
             horizon_h: float = DEFAULT_HORIZON_H, w_held: np.ndarray | None = None,
             step_s: float = SHADOW_STEP_S, faults: HeldFaults = HeldFaults(),
-            scheduled: Sequence[SetpointChange] = ()) -> Outcome:
+            scheduled: Sequence[SetpointChange] = (), substituted: Sequence[str] = ()) -> Outcome:
     """The nominal closed loop from ``estimate`` (disturbances held at ``w_held``; None =
     nominal; ``faults`` held) under ``action`` for ``horizon_h`` hours, with the
-    ``scheduled`` set-point changes already committed."""
-    return roll_out(shadow_loop(estimate, controller, setpoints, horizon_h, w_held, step_s, faults), action,
-                    horizon_h, scheduled)
+    ``scheduled`` set-point changes already committed; ``substituted``: the transmitters
+    out of service now (``effective_faults``)."""
+    return roll_out(shadow_loop(estimate, controller, setpoints, horizon_h, w_held, step_s,
+                                effective_faults(action, faults, substituted)), action, horizon_h, scheduled)
+
+
+def estimated_reading(est, tag: str) -> float:
+    """What the transmitter ``tag`` would read, noise aside, at an estimate's state and
+    disturbances: the inferential measurement a loop reads while its transmitter is out of
+    service (an analyzer's: the composition now, not its last sample)."""
+    from tep_casadi.plant import build
+
+    y = np.array(build().outputs(np.asarray(est.x, float), est.disturbance_vector())[0]).ravel()
+    return float(y[tags.XMEAS.index(tag)])
 
 
 def state_from_estimate(est, step: int, y_now: np.ndarray, xmv_now: np.ndarray) -> PlantState:

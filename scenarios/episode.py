@@ -236,6 +236,13 @@ class TrueStart:
         """The oracle isolates nothing: its summary is the operator's, only its shadow starts true."""
         return ()
 
+    def inferred(self, tag: str) -> float:
+        """The true variable, noise aside: a substituted loop on the oracle reads the truth."""
+        from tep_casadi.plant import build
+
+        y = build().outputs(self._state.x, self.held_disturbances())[0]
+        return float(np.array(y).ravel()[tags.XMEAS.index(tag)])
+
 
 class EstimatorFailure(Exception):
     """The operator's estimator (the episode's shadow source) raised: the episode ends there."""
@@ -279,6 +286,9 @@ class Guarded:
 
     def instrument_health(self) -> tuple:
         return self._call(self.inner.instrument_health)
+
+    def inferred(self, tag: str) -> float:
+        return self._call(self.inner.inferred, tag)
 
 
 @dataclass(frozen=True)

@@ -117,6 +117,9 @@ class Watch:
     def instrument_health(self) -> tuple:
         return self.inner.instrument_health()
 
+    def inferred(self, tag: str) -> float:
+        return self.inner.inferred(tag)
+
     def held_disturbances(self) -> np.ndarray | None:
         sim, truth = self._sim, TrueStart(self._sim)
         (t0, p0), (t1, p1) = (self._pressure[0], self._pressure[-1]) if self._pressure else ((0.0, 0.0), (1.0, 0.0))

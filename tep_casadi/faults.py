@@ -207,6 +207,12 @@ class HeldFaults:
     def __bool__(self) -> bool:
         return bool(self.faults)
 
+    def without_sensors(self, names) -> "HeldFaults":
+        """These faults less the transmitter faults (bias, drift, freeze) on ``names``: what
+        a loop that no longer reads those transmitters is affected by. Valves stay."""
+        drop = set(names)
+        return HeldFaults(tuple(f for f in self.faults if f.kind.on_valve or f.tag not in drop))
+
     def schedule(self, start_h: float) -> tuple[FaultSchedule, dict[int, float]]:
         """The schedule and captures a shadow starting at ``start_h`` runs with."""
         out, held = [], {}

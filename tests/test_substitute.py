@@ -160,3 +160,111 @@ def test_the_instrument_state_is_logged_only_once_an_instrument_action_was_taken
     ctx = ShadowContext(sim.state, sim.controller, sim.setpoints, None, state, {"trims": False}, 10.0)
     back = ShadowContext.from_dict(json.loads(json.dumps(ctx.as_dict())))
     assert back.validator == state
+
+
+# -- the substitution in the loop: a frozen level transmitter, isolated, substituted ----------
+
+class _SubstituteOnIsolation:
+    """A supervisor that substitutes a transmitter once the summary's instrument health
+    names it, and otherwise holds (it reads only the summary)."""
+
+    def __init__(self, tag: str) -> None:
+        self.tag, self.done = tag, False
+
+    def propose(self, request):
+        from asm.protocol import Reply
+
+        health = request.summary.document.get("instrument_health", [])
+        if not self.done and any(h["tag"] == self.tag for h in health):
+            self.done = True
+            return Reply(json.dumps({"diagnosis": "sensor_fault", "action": {"kind": "substitute", "tag": self.tag}}))
+        return Reply(json.dumps({"diagnosis": "none", "action": {"kind": "none"}}))
+
+
+@pytest.fixture(scope="module")
+def frozen_level():
+    """The reactor-level transmitter freezes at 3 h; the fault-isolating estimate isolates
+    it, the supervisor substitutes it; and the same plant run without the substitution."""
+    from asm.invocation import InvocationPolicy
+    from asm.loop import IsolatingStart, run_loop
+    from asm.validator import ValidatorSettings
+    from tep_casadi.faults import Fault, FaultKind, FaultSchedule
+    from tep_casadi.regulatory.actions import ActionSet
+    from tep_casadi.regulatory.controller import Configuration
+
+    runs = {}
+    for substitute in (True, False):
+        sim = ClosedLoopSimulator(horizon_h=10.0, configuration=Configuration(True, True), noise_seed=5.0,
+                                  faults=FaultSchedule((Fault(FaultKind.SENSOR_FREEZE, "reactor_level", 3.0, None,
+                                                              0.0),)))
+        source = IsolatingStart(sim)
+        supervisor = _SubstituteOnIsolation("reactor_level" if substitute else "none of them")
+        run = run_loop(sim, (), supervisor, ValidatorSettings(), InvocationPolicy(), source, 1000,
+                       action_set=ActionSet.INSTRUMENTS)
+        runs[substitute] = (sim, source, run)
+    return runs
+
+
+def _level(true_row: np.ndarray) -> float:
+    from scenarios.studies.soundness import _level_pct
+
+    return _level_pct("reactor_level", true_row)
+
+
+def test_the_loop_reads_the_estimate_while_its_transmitter_is_substituted(frozen_level):
+    from tep_casadi.regulatory.loops import LOOP
+
+    sim, source, run = frozen_level[True]
+    accepted = [(e["time_h"], a) for e in run.log for a in e["attempts"] if a["accepted"] and "substitute" in a["proposal"]]
+    assert len(accepted) == 1 and 3.0 < accepted[0][0] < 3.5  # isolated and substituted within half an hour
+    assert sim.substituted.keys() == {"reactor_level"} and not sim.tripped
+    rec = run.record
+    after = rec.steps * 0.0005 > accepted[0][0] + 0.1
+    level = tags.XMEAS.index("reactor_level")
+    assert np.ptp(rec.y[after, level]) == 0.0  # the transmitter still reads its frozen value
+    e11 = tags.CONTROLLER_DIAGNOSTICS.index("error_loop11")
+    sp = sim.setpoints[tags.SETPOINTS.index(LOOP[11].measured)]
+    read = sp - rec.diagnostics[:, e11]  # what loop 11 read, scan by scan
+    scan_h = rec.scan_steps * 0.0005
+    late = scan_h > accepted[0][0] + 0.1
+    true_level = np.array([_level(rec.true[np.searchsorted(rec.steps, s)]) for s in rec.scan_steps[late]])
+    assert np.ptp(read[late]) > 0.05  # not the frozen value: the estimate, which moves
+    assert np.max(np.abs(read[late] - true_level)) < 1.0  # and tracks the true level within a percent
+    # the loop closed again: the true level stays at its set-point, where without the
+    # substitution the open loop lets it wander off
+    _, _, held = frozen_level[False]
+    end_sub, end_held = _level(rec.true[-1]), _level(held.record.true[-1])
+    assert abs(end_sub - sp) < 1.5 and abs(end_held - sp) > 3 * abs(end_sub - sp)
+
+
+def test_the_what_if_of_a_substitution_is_the_plants_response_within_the_shadows_error(frozen_level):
+    """The shadow's rule (its loop on its own value of the variable, the transmitter's
+    fault dropped) against the true plant under the substitution: 1 h after the
+    invocation, within the measured holding error of the EKF shadow on the first suite
+    (asm/data/shadow_error.json, its 90th percentiles); and holding's what-if, which keeps
+    the frozen loop, predicts the wandering level the substituted plant does not show."""
+    from pathlib import Path
+
+    from asm.protocol import ShadowContext
+    from estimation.whatif import batched_paths
+    from tep_casadi.regulatory.actions import SubstituteAction
+    from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN
+
+    _, _, run = frozen_level[True]
+    entry = next(e for e in run.log if any(a["accepted"] and "substitute" in a["proposal"] for a in e["attempts"]))
+    ctx = ShadowContext.from_dict(entry["shadow"])
+    assert ctx.faults and ctx.faults.faults[0].tag == "reactor_level"  # the shadow holds the frozen reading
+    act = SubstituteAction(kind="substitute", tag="reactor_level")
+    sub, hold = batched_paths(ctx.start, ctx.controller, ctx.setpoints, [act, None], 6.0, ctx.w_held, ctx.step_s,
+                              ctx.faults, substituted=ctx.validator.substituted)
+    doc = json.loads((Path(__file__).resolve().parent.parent / "asm" / "data" / "shadow_error.json").read_text())
+    tol = doc["holding_error_1h"]["first_suite"]
+    rows = int(round(1.0 / SCAN_H)) * (STEPS_PER_SCAN // sub.stride)
+    true_row = run.record.true[np.searchsorted(run.record.steps, ctx.start.step + int(round(1.0 / 0.0005)))]
+    p, t = tags.TRUE_OUTPUTS.index("reactor_pressure_true"), tags.TRUE_OUTPUTS.index("reactor_temperature_true")
+    assert abs(sub.true[rows - 1, p] - true_row[p]) < tol["pressure_kpa_p90"]
+    assert abs(sub.true[rows - 1, t] - true_row[t]) < tol["temperature_c_p90"]
+    assert abs(_level(sub.true[rows - 1]) - _level(true_row)) < tol["level_pct_p90"]
+    # at the horizon: the substitution's level holds, holding's wanders
+    end_true = run.record.true[np.searchsorted(run.record.steps, ctx.start.step + int(round(6.0 / 0.0005)))]
+    assert abs(_level(sub.true[-1]) - _level(end_true)) < abs(_level(hold.true[-1]) - _level(end_true))

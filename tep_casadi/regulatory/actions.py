@@ -202,6 +202,12 @@ def apply(action: Action, loop) -> bool:
     steps: ``later_steps``); returns True for an orderly shutdown."""
     if isinstance(action, ShutdownAction):
         return True
+    if isinstance(action, (SubstituteAction, RestoreAction)):
+        # what the loop reads instead is an estimate of the variable, which this layer has not:
+        # the caller that has one substitutes it (ClosedLoopSimulator.substitute), a shadow
+        # drops the transmitter's fault (estimation.whatif.effective_faults)
+        raise TypeError(f"{action.kind} {action.tag}: an instrument action needs the operator's estimate; "
+                        "its caller applies it")
     if isinstance(action, ActivateAction):
         loop.activate(trims=action.component == "trims", overrides=action.component == "overrides")
         return False
