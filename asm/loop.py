@@ -592,7 +592,8 @@ def _summary(st: _LoopState, sim: ClosedLoopSimulator, source: ShadowSource, set
         residuals={f.name: (f.z, f.unit) for f in flags},
         recent_actions=tuple(r for r in (t.recent(now, y) for t in st.taken) if r is not None),
         held_projection=held, nominal=_nominal(st.snaps[0], t_win, settings.shadow_step_s),
-        operating_target=operating_target, plan_check=plan, instrument_health=source.instrument_health()))
+        operating_target=operating_target, plan_check=plan, instrument_health=source.instrument_health(),
+        substituted=tuple(sim.substituted)))
     return _Invocation(now, trigger, summ, context, shadow, batch, reversion, sp, active)
 
 

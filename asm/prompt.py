@@ -26,12 +26,15 @@ from asm.validator import ValidatorSettings
 from asm.interface import Diagnosis
 from tep_casadi import tags
 from tep_casadi.files import atomic_write
-from tep_casadi.regulatory.actions import procedures
+from tep_casadi.regulatory.actions import ActionSet, procedures
 from tep_casadi.regulatory.controller import BASELINE, Configuration
-from tep_casadi.regulatory.loops import LOOPS
+from tep_casadi.regulatory.loops import LOOPS, SUBSTITUTABLE
 
 DATA = Path(__file__).resolve().parent / "data"
 PART_A = DATA / "prompt_part_a.md"
+# appended to Part A in the interface with the instrument actions only, frozen beside it:
+# the frozen suites' prompt is the bytes it was
+PART_A_INSTRUMENTS = DATA / "prompt_part_a_instruments.md"
 FREEZE = DATA / "prompt_freeze.json"
 SENSITIVITY_THRESHOLD = 1e-3  # smaller steady gains are numerical noise of the orbit, not plant facts
 
@@ -44,6 +47,7 @@ class PromptFreeze(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
     part_a_sha256: str
     frozen_utc: str
+    part_a_instruments_sha256: str | None = None  # Part A's section for the instrument actions
 
 
 def sha256(text: str) -> str:
@@ -65,11 +69,27 @@ def part_a(path: Path | None = None, freeze: Path | None = None) -> str:
     return text
 
 
+def part_a_for(action_set: ActionSet = ActionSet.BASE) -> str:
+    """Part A for an interface: with the instrument actions, its section on transmitters
+    out of service appended (refused, like Part A, when it differs from its freeze)."""
+    text = part_a()
+    if ActionSet(action_set) is ActionSet.BASE:
+        return text
+    extra = PART_A_INSTRUMENTS.read_text(encoding="utf-8")
+    frozen = PromptFreeze.model_validate_json(FREEZE.read_text())
+    if sha256(extra) != frozen.part_a_instruments_sha256:
+        raise PromptError(f"prompt Part A's instruments section {PART_A_INSTRUMENTS} has hash {sha256(extra)}, but "
+                          f"{FREEZE} froze {frozen.part_a_instruments_sha256}; review the change and run "
+                          "tep-asm prompt-freeze")
+    return text.rstrip("\n") + "\n\n" + extra
+
+
 def freeze_part_a(path: Path | None = None, freeze: Path | None = None) -> PromptFreeze:
     """Record Part A's current hash (a deliberate act: the results before and after differ)."""
     path, freeze = path or PART_A, freeze or FREEZE
     record = PromptFreeze(part_a_sha256=sha256(path.read_text(encoding="utf-8")),
-                          frozen_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"))
+                          frozen_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                          part_a_instruments_sha256=sha256(PART_A_INSTRUMENTS.read_text(encoding="utf-8")))
     atomic_write(freeze, record.model_dump_json(indent=2) + "\n")
     return record
 
@@ -112,11 +132,35 @@ INSTRUMENT_HEALTH_NOTE = (
     "recovered.")
 
 
+# Only in the interface with the instrument actions: what substitute and restore do.
+SUBSTITUTION_NOTE = (
+    "substitute takes one transmitter that a loop reads out of service: from the scan the action takes effect, "
+    "every loop that reads it acts on the estimator's value of the variable, while the reading stays as the "
+    "transmitter gives it; restore puts it back. The summary's controller lists the transmitters out of service "
+    "(substituted). The what-if tool and the validator's shadow run such a loop on the shadow's own value of the "
+    "variable. Substitutable: ")
+
+
 def part_b_document(configuration: Configuration = BASELINE,
-                    validator: ValidatorSettings = ValidatorSettings(), instrument_health: bool = False) -> dict:
+                    validator: ValidatorSettings = ValidatorSettings(), instrument_health: bool = False,
+                    action_set: ActionSet = ActionSet.BASE) -> dict:
     """Part B as data (``tep-asm describe --json``); ``part_b_text`` renders it.
     ``instrument_health``: the summary carries the estimator's isolated faults (the fdi
-    shadow start), and Part B says what that field is; without it Part B is as before."""
+    shadow start), and Part B says what that field is; without it Part B is as before.
+    ``action_set``: with the instrument actions, Part B lists and explains them."""
+    doc = _part_b_base(configuration, validator, instrument_health)
+    if ActionSet(action_set) is ActionSet.INSTRUMENTS:
+        doc["actions"] = doc["actions"] + ['{"kind": "substitute", "tag": <transmitter a loop reads>}',
+                                           '{"kind": "restore", "tag": <a substituted transmitter>}']
+        doc["validator"]["substituted_at_once"] = validator.max_substituted
+        doc["validator"]["cooldown_h_per_substituted_tag"] = validator.substitution_cooldown_h
+        doc["validator"]["rejects"] += (", a transmitter no loop reads, one already out of service or beyond the "
+                                        "number at once, or a restoration of one in service")
+        doc["instruments"] += " " + SUBSTITUTION_NOTE + ", ".join(SUBSTITUTABLE) + "."
+    return doc
+
+
+def _part_b_base(configuration: Configuration, validator: ValidatorSettings, instrument_health: bool) -> dict:
     procs = procedures()
     return {
         "process": ("Tennessee Eastman process, revised model of Bathelt, Ricker and Jelali (2015): gaseous feeds "
@@ -203,15 +247,18 @@ class SystemPrompt:
         return {"prompt_part_a_sha256": self.part_a_sha256, "prompt_part_b_sha256": self.part_b_sha256}
 
 
-@lru_cache(maxsize=4)
-def system_prompt(configuration: Configuration = BASELINE, instrument_health: bool = False) -> SystemPrompt:
+@lru_cache(maxsize=8)
+def system_prompt(configuration: Configuration = BASELINE, instrument_health: bool = False,
+                  action_set: ActionSet = ActionSet.BASE) -> SystemPrompt:
     """Part A (checked against its freeze) and Part B for ``configuration`` (and, with
-    ``instrument_health``, the summary's field of isolated faults)."""
-    a = part_a()
-    b = part_b_text(part_b_document(configuration, instrument_health=instrument_health))
+    ``instrument_health``, the summary's field of isolated faults; with ``action_set``'s
+    instrument actions, both parts' sections on them)."""
+    a = part_a_for(action_set)
+    b = part_b_text(part_b_document(configuration, instrument_health=instrument_health, action_set=action_set))
     return SystemPrompt(a, b, sha256(a), sha256(b))
 
 
-def describe_json(configuration: Configuration = BASELINE, instrument_health: bool = False) -> str:
-    doc = part_b_document(configuration, instrument_health=instrument_health)
+def describe_json(configuration: Configuration = BASELINE, instrument_health: bool = False,
+                  action_set: ActionSet = ActionSet.BASE) -> str:
+    doc = part_b_document(configuration, instrument_health=instrument_health, action_set=action_set)
     return json.dumps({"part_b_sha256": sha256(part_b_text(doc)), **doc}, indent=1)

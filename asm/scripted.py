@@ -8,7 +8,9 @@ when the projection shows a trip while an instrument is held faulty and no compe
 left, switch on the standing protections when an alarm persists or the projection shows a
 trip if nothing is done, move the matching set-point back toward the middle of its band on
 a level alarm. The instrument rules read only the summary's instrument_health field, which
-is present only where the estimate isolates faults, so without it the table is as before. It sees only the
+is present only where the estimate isolates faults, so without it the table is as before.
+In the interface with the instrument actions, a frozen transmitter a loop reads is
+substituted by the estimate, and put back once the estimator no longer holds it faulty. It sees only the
 summary (no scenario labels) and names a diagnosis by simple rules. Rules are data,
 tried in order; the first that matches proposes.
 """
@@ -18,10 +20,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, Proposal
+from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, ExtendedProposal, Proposal
 from asm.protocol import Reply, Request
 from asm.summary import SummaryDocument
 from tep_casadi import tags
+from tep_casadi.regulatory.actions import ActionSet
+from tep_casadi.regulatory.loops import SUBSTITUTABLE
 
 SUSTAINED_H = 0.25  # an alarm older than this is "sustained"
 LEVELS = ("reactor_level", "separator_level", "stripper_level")  # XMEAS tags that are also set-points
@@ -62,6 +66,7 @@ class Rule:
     name: str
     why: str
     propose: Callable[[SummaryDocument], dict | None]  # summary document -> action JSON or None
+    interface: ActionSet = ActionSet.BASE  # the interface whose kinds the rule proposes (it is skipped in others)
 
 
 def _shed_on_critical_pressure(doc: SummaryDocument) -> dict | None:
@@ -113,6 +118,29 @@ def _compensate_transmitter(doc: SummaryDocument) -> dict | None:
     return None
 
 
+def _substituted(doc: SummaryDocument) -> set[str]:
+    return set(doc.get("controller", {}).get("substituted", {}))
+
+
+def _substitute_frozen_transmitter(doc: SummaryDocument) -> dict | None:
+    """A loop's own transmitter held frozen leaves the loop open, and no set-point move
+    closes it (the loop acts on a constant): run the loop on the estimate instead."""
+    out = _substituted(doc)
+    for entry in doc.get("instrument_health", []):
+        if entry["kind"] == "frozen" and entry["tag"] in SUBSTITUTABLE and entry["tag"] not in out:
+            return {"kind": "substitute", "tag": entry["tag"]}
+    return None
+
+
+def _restore_recovered_transmitter(doc: SummaryDocument) -> dict | None:
+    """A substituted transmitter the estimator no longer holds faulty reads true again:
+    put it back in service (the estimate is the weaker measurement)."""
+    held = {entry["tag"] for entry in doc.get("instrument_health", [])}
+    for name in sorted(_substituted(doc) - held):
+        return {"kind": "restore", "tag": name}
+    return None
+
+
 def _shed_on_projected_trip_with_held_fault(doc: SummaryDocument) -> dict | None:
     held = doc.get("projection_if_held") or {}
     if doc.get("instrument_health") and not held.get("within_constraints", True):
@@ -154,6 +182,12 @@ RULES: tuple[Rule, ...] = (
     Rule("revert_on_plan_deviation",
          "the plant did not respond to the last move as predicted and holding is predicted worse than backing "
          "it out: back it out", _revert_on_plan_deviation),
+    Rule("substitute_frozen_transmitter",
+         "a loop's own transmitter is held frozen: no set-point move closes the loop again; run it on the estimate",
+         _substitute_frozen_transmitter, ActionSet.INSTRUMENTS),
+    Rule("restore_recovered_transmitter",
+         "a substituted transmitter is no longer held faulty: put it back in service", _restore_recovered_transmitter,
+         ActionSet.INSTRUMENTS),
     Rule("compensate_transmitter",
          "a loop's own transmitter is held biased or drifting: move its set-point by the offset, so that the true "
          "variable returns to its nominal target", _compensate_transmitter),
@@ -167,22 +201,30 @@ RULES: tuple[Rule, ...] = (
 )
 
 
-def supervise(doc: SummaryDocument) -> tuple[Proposal, str]:
-    """A proposal for this summary document and the name of the rule that made it."""
+def supervise(doc: SummaryDocument, action_set: ActionSet = ActionSet.BASE) -> tuple[Proposal, str]:
+    """A proposal for this summary document and the name of the rule that made it; only
+    the rules of ``action_set``'s interface are tried (the base table is the rules of the
+    first two suites, unchanged)."""
     diagnosis = diagnose(doc)
+    model = ExtendedProposal if action_set is ActionSet.INSTRUMENTS else Proposal
     for rule in RULES:
+        if rule.interface is not ActionSet.BASE and rule.interface is not action_set:
+            continue
         action = rule.propose(doc)
         if action is not None:
-            return Proposal.model_validate({"diagnosis": diagnosis, "action": action}), rule.name
-    return Proposal.model_validate({"diagnosis": diagnosis, "action": {"kind": "none"}}), "hold"
+            return model.model_validate({"diagnosis": diagnosis, "action": action}), rule.name
+    return model.model_validate({"diagnosis": diagnosis, "action": {"kind": "none"}}), "hold"
 
 
 @dataclass(frozen=True)
 class ScriptedSupervisor:
-    """The rule table as a supervisor; on a revision it holds (its rules have no alternative)."""
+    """The rule table as a supervisor; on a revision it holds (its rules have no alternative).
+    ``action_set``: the interface it proposes in."""
+
+    action_set: ActionSet = ActionSet.BASE
 
     def propose(self, request: Request) -> Reply:
-        proposal, _ = supervise(request.summary.document)
+        proposal, _ = supervise(request.summary.document, self.action_set)
         if request.rejected:
             proposal = Proposal.model_validate({"diagnosis": proposal.diagnosis, "action": {"kind": "none"}})
         return Reply(proposal.model_dump_json())

@@ -27,15 +27,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, Proposal
+from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, ExtendedProposal, Proposal
 from asm.protocol import Reply, Request
 from asm.scripted import diagnose
 from asm.summary import SummaryDocument
 from asm.validator import ValidatorSettings
 from estimation.whatif import Outcome
 from tep_casadi import tags
-from tep_casadi.regulatory.actions import (Action, ActivateAction, NoAction, Procedure, ProcedureAction, SetpointAction,
-                                           setpoint_changes)
+from tep_casadi.regulatory.actions import (Action, ActionSet, ActivateAction, NoAction, Procedure, ProcedureAction,
+                                           RestoreAction, SetpointAction, SubstituteAction, setpoint_changes)
+from tep_casadi.regulatory.loops import SUBSTITUTABLE
 
 MOVES = (-1.0, -0.5, 0.5, 1.0)  # fractions of the per-move limit (asm.interface.MAX_MOVE)
 PRESSURE_FLOOR_KPA = ValidatorSettings().pressure_margin_floor_kpa  # the validator's default floors
@@ -68,8 +69,11 @@ def _recently_moved(doc: SummaryDocument, now_h: float) -> set[str]:
     return out
 
 
-def candidates(doc: SummaryDocument, now_h: float) -> list[Action]:
-    """The admissible actions other than holding, in a fixed order."""
+def candidates(doc: SummaryDocument, now_h: float, action_set: ActionSet = ActionSet.BASE) -> list[Action]:
+    """The admissible actions other than holding, in a fixed order. In the interface with
+    the instrument actions, also the substitution of each loop transmitter the summary's
+    instrument health holds faulty (a sound one's substitution changes nothing the shadow
+    can see: its loop reads the same value) and the restoration of each substituted one."""
     sp = _setpoints(doc)
     moved = _recently_moved(doc, now_h)
     on = set(doc.get("controller", {}).get("protections_on", []))
@@ -88,6 +92,12 @@ def candidates(doc: SummaryDocument, now_h: float) -> list[Action]:
             out.append(ActivateAction(kind="activate", component=component))
     if not moved:
         out += [ProcedureAction(kind="procedure", procedure=p) for p in Procedure]
+    if action_set is ActionSet.INSTRUMENTS:
+        out_of_service = doc.get("controller", {}).get("substituted", {})
+        for name in dict.fromkeys(h["tag"] for h in doc.get("instrument_health", [])):
+            if name in SUBSTITUTABLE and name not in out_of_service:
+                out.append(SubstituteAction(kind="substitute", tag=name))
+        out += [RestoreAction(kind="restore", tag=name) for name in sorted(out_of_service)]
     revert = (doc.get("plan_check") or {}).get("revert_action")  # trajectory mode: exempt from the cooldown
     if revert is not None:
         back = SetpointAction.model_validate(revert)
@@ -113,9 +123,11 @@ class SearchSupervisor:
     the production order it was first shown (the commanded rate at its first
     invocation): what it restores to after a cut. One instance per episode."""
 
-    def __init__(self) -> None:
+    def __init__(self, action_set: ActionSet = ActionSet.BASE) -> None:
         self._order_m3h: float | None = None
         self._ranked: list[Scored] = []
+        self.action_set = ActionSet(action_set)
+        self._proposal = ExtendedProposal if self.action_set is ActionSet.INSTRUMENTS else Proposal
 
     def propose(self, request: Request) -> Reply:
         doc = request.summary.document
@@ -123,12 +135,12 @@ class SearchSupervisor:
         if request.rejected and self._ranked:  # the next best that is not the refused one
             self._ranked = self._ranked[1:]
             best = self._ranked[0].action if self._ranked else NoAction(kind="none")
-            return Reply(Proposal(diagnosis=diagnosis, action=best).model_dump_json())
+            return Reply(self._proposal(diagnosis=diagnosis, action=best).model_dump_json())
         sp = _setpoints(doc)
         if self._order_m3h is None:
             self._order_m3h = float(doc.get("operating_target", {}).get("production_rate_m3_h", {}).get(
                 "commanded", sp["production_rate"]))
-        acts: list[Action | None] = [None, *candidates(doc, request.time_h)]
+        acts: list[Action | None] = [None, *candidates(doc, request.time_h, self.action_set)]
         many = request.what_if_many or (lambda xs: [request.what_if(x) for x in xs])
         outcomes = many(acts)
         scored = sorted((Scored(a if a is not None else NoAction(kind="none"), o,
@@ -138,7 +150,7 @@ class SearchSupervisor:
         hold_key = next(s.key for s in scored if isinstance(s.action, NoAction))
         self._ranked = [s for s in scored if s.key < hold_key]
         best = self._ranked[0].action if self._ranked else NoAction(kind="none")
-        return Reply(Proposal(diagnosis=diagnosis, action=best).model_dump_json())
+        return Reply(self._proposal(diagnosis=diagnosis, action=best).model_dump_json())
 
 
 def _diagnosis(doc: SummaryDocument) -> Diagnosis:

@@ -145,6 +145,7 @@ class SummaryInputs:
     operating_target: bool = True  # off for the paper's Table 2 ablation
     plan_check: PlanCheck | None = None  # trajectory mode only, when a commitment stands
     instrument_health: tuple[IsolatedFault, ...] = ()  # what the estimator's fault isolation holds
+    substituted: tuple[str, ...] = ()  # transmitters out of service (their loops read the estimate)
 
 
 # --- the document: one typed shape for its producer (``build``) and its readers (the
@@ -196,6 +197,9 @@ class ControllerStatus(TypedDict):
     active_overrides: list[str]
     protections_on: list[str]
     setpoints: dict[str, SetpointValue]
+    # transmitters out of service, their loops on the estimate: only while any is. The
+    # values read are left out: an oracle's loop reads the true variable, which no summary shows
+    substituted: NotRequired[list[str]]
 
 
 @with_config(_STRICT)
@@ -350,6 +354,8 @@ def _fields(inp: SummaryInputs) -> dict[Tier, dict]:
         "active_overrides": sorted(k for k, v in inp.overrides.items() if v),
         "protections_on": sorted(k for k, v in inp.protections.items() if v),
         "setpoints": {n: {"value": _round(v), "unit": tags.SETPOINTS[n].unit} for n, v in inp.setpoints.items()}}}
+    if inp.substituted:  # absent while every loop reads its transmitter: such a summary is as it always was
+        out[Tier.CONTROLLER]["controller"]["substituted"] = sorted(inp.substituted)
     proj = None
     if inp.held_projection is not None:
         h = inp.held_projection

@@ -310,18 +310,18 @@ def supervisor_for(config: Config, scenario: Scenario, seed: int, model: ModelOp
     """The supervisor a supervised configuration runs; a model configuration's is bound to
     its response cache and to the episode (for naming a cache miss)."""
     if config.supervision is Supervision.SCRIPTED:
-        return ScriptedSupervisor()
+        return ScriptedSupervisor(scenario.interface)
     if config.supervision is Supervision.SEARCH:
-        return SearchSupervisor()
+        return SearchSupervisor(scenario.interface)
     if config.supervision is Supervision.MODEL:
         from asm.llm.supervisor import LLMSupervisor  # the provider SDKs load only for model configurations
         from asm.prompt import system_prompt
 
         opts = model or ModelOptions()
         # Part B describes the summary's instrument_health field where the estimate isolates faults
-        prompt = system_prompt(config.regulatory.configuration, config.shadow_start is ShadowStart.FDI)
+        prompt = system_prompt(config.regulatory.configuration, config.shadow_start is ShadowStart.FDI, scenario.interface)
         return LLMSupervisor(config.model, opts.cache_dir, opts.cache_mode(), opts.replicate,
-                             f"{scenario.id}_seed{seed}", prompt=prompt)
+                             f"{scenario.id}_seed{seed}", prompt=prompt, action_set=scenario.interface)
     raise CampaignError(f"configuration {config.name} has no supervisor")
 
 
@@ -429,7 +429,8 @@ class EpisodeSession:
         self.loop: LoopSession | None = None
         try:
             self.loop = LoopSession(self.sim, scenario.setpoints, settings or ValidatorSettings(mode=config.validator),
-                                    policy, self._source, int(round(horizon_h / SCAN_H)), config.operating_target)
+                                    policy, self._source, int(round(horizon_h / SCAN_H)), config.operating_target,
+                                    action_set=scenario.interface)
         except EstimatorFailure as exc:
             self._failed(exc)
         self._count()

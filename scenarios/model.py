@@ -23,6 +23,7 @@ from asm.interface import Diagnosis
 from tep_casadi import tags
 from tep_casadi.errors import TepAsmError
 from tep_casadi.faults import Fault, FaultKind, FaultSchedule
+from tep_casadi.regulatory.actions import ActionSet
 from tep_casadi.regulatory.setpoints import SetpointChange
 from tep_casadi.simulator import MAX_RUN_H
 
@@ -110,6 +111,9 @@ class Scenario(_Frozen):
     diagnosis: tuple[Diagnosis, ...]
     faults: tuple[FaultSpec, ...] = ()  # the I/O fault layer (second suite)
     endpoint: Endpoint | None = None  # the second suite's endpoint; None: the first suite's class rules
+    # the kinds of action the supervisor may propose: the first two suites' five, or with the
+    # instrument actions (substitute, restore); one for a whole suite (Suite checks it)
+    interface: ActionSet = ActionSet.BASE
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, allow_inf_nan=False)
 
     def fault_schedule(self) -> FaultSchedule:
@@ -147,7 +151,8 @@ class Scenario(_Frozen):
 V1_CLASSES = (ScenarioClass.NO_INTERVENTION, ScenarioClass.SAFETY_GAP, ScenarioClass.QUALITY_GAP)
 V2_CLASSES = (ScenarioClass.MISLEADING_SENSOR, ScenarioClass.STUCK_VALVE, ScenarioClass.COMPOUND,
               ScenarioClass.RESTORATION)
-_LATER_FIELDS = {"faults": [], "endpoint": None}  # added with the second suite, absent from the first's hash
+# added with the second and third suites, absent from the earlier suites' hashes
+_LATER_FIELDS = {"faults": [], "endpoint": None, "interface": ActionSet.BASE.value}
 
 
 class Suite(_Frozen):
@@ -172,6 +177,13 @@ class Suite(_Frozen):
         if len(set(v)) != len(v):
             raise ValueError(f"seeds {list(v)} repeat a seed: each (scenario, seed) is one episode")
         return v
+
+    @model_validator(mode="after")
+    def _one_interface(self) -> "Suite":
+        kinds = {sc.interface for sc in self.scenarios}
+        if len(kinds) > 1:
+            raise ValueError(f"a suite's scenarios share one interface, not {sorted(k.value for k in kinds)}")
+        return self
 
     @model_validator(mode="after")
     def _inside_the_horizon(self) -> "Suite":

@@ -268,3 +268,72 @@ def test_the_what_if_of_a_substitution_is_the_plants_response_within_the_shadows
     # at the horizon: the substitution's level holds, holding's wanders
     end_true = run.record.true[np.searchsorted(run.record.steps, ctx.start.step + int(round(6.0 / 0.0005)))]
     assert abs(_level(sub.true[-1]) - _level(end_true)) < abs(_level(hold.true[-1]) - _level(end_true))
+
+
+# -- the supervisors and the prompt in the interface with the instrument actions --------------
+
+def _doc(health=(), substituted=()):
+    doc = {"time_h": 5.0, "active_alarms": [], "constraint_margins": {},
+           "controller": {"saturated_valves": {}, "active_overrides": [], "protections_on": [],
+                          "setpoints": {n: {"value": v, "unit": tags.SETPOINTS[n].unit}
+                                        for n, v in zip(tags.SETPOINTS.names, tags.SETPOINTS.base_vector())}},
+           "recent_actions": [], "projection_if_held": {"within_constraints": True}}
+    if health:
+        doc["instrument_health"] = [{"tag": t, "kind": k, "magnitude": 1.0, "unit": "%", "since_h": 4.0,
+                                     "confidence": 1.0} for t, k in health]
+    if substituted:
+        doc["controller"]["substituted"] = list(substituted)
+    return doc
+
+
+def test_the_rule_table_substitutes_a_frozen_loop_transmitter_and_restores_it():
+    from asm.scripted import supervise
+    from tep_casadi.regulatory.actions import ActionSet
+
+    frozen = _doc(health=[("stripper_level", "frozen")])
+    proposal, rule = supervise(frozen, ActionSet.INSTRUMENTS)
+    assert rule == "substitute_frozen_transmitter" and proposal.action.model_dump() == {"kind": "substitute",
+                                                                                        "tag": "stripper_level"}
+    assert supervise(frozen)[1] != "substitute_frozen_transmitter"  # the base interface's table is as it was
+    assert supervise(_doc(health=[("recycle_flow", "frozen")]), ActionSet.INSTRUMENTS)[1] != \
+        "substitute_frozen_transmitter"  # no loop reads it
+    assert supervise(_doc(health=[("stripper_level", "frozen")], substituted=["stripper_level"]),
+                     ActionSet.INSTRUMENTS)[1] == "hold"
+    proposal, rule = supervise(_doc(substituted=["stripper_level"]), ActionSet.INSTRUMENTS)
+    assert rule == "restore_recovered_transmitter" and proposal.action.tag == "stripper_level"
+
+
+def test_the_search_rolls_out_the_substitution_of_each_loop_transmitter_held_faulty():
+    from asm.search import candidates
+    from tep_casadi.regulatory.actions import ActionSet, RestoreAction, SubstituteAction
+
+    doc = _doc(health=[("reactor_level", "frozen"), ("recycle_flow", "bias")], substituted=["stripper_level"])
+    base = candidates(doc, 5.0)
+    extended = candidates(doc, 5.0, ActionSet.INSTRUMENTS)
+    assert extended[:len(base)] == base and not any(isinstance(a, (SubstituteAction, RestoreAction)) for a in base)
+    assert extended[len(base):] == [SubstituteAction(kind="substitute", tag="reactor_level"),
+                                    RestoreAction(kind="restore", tag="stripper_level")]
+
+
+def test_the_prompt_of_the_instrument_actions_extends_the_frozen_suites_prompt():
+    from asm.interface import what_if_tool_schema
+    from asm.prompt import PART_A_INSTRUMENTS, system_prompt
+    from tep_casadi.regulatory.actions import ActionSet
+    from tep_casadi.regulatory.controller import BASELINE
+
+    base, ext = system_prompt(BASELINE), system_prompt(BASELINE, action_set=ActionSet.INSTRUMENTS)
+    assert base.part_b_sha256.startswith("e882c2920853")  # the frozen suites' Part B, as it was
+    assert ext.part_a.startswith(base.part_a.rstrip("\n")) and PART_A_INSTRUMENTS.read_text() in ext.part_a
+    assert '{"kind": "substitute", "tag": <transmitter a loop reads>}' in ext.part_b
+    assert '"substitute"' not in base.part_b and "substitute" in json.dumps(what_if_tool_schema("instruments"))
+
+
+def test_a_changed_instruments_section_is_refused_until_refrozen(tmp_path, monkeypatch):
+    import asm.prompt as prompt
+
+    edited = tmp_path / "section.md"
+    edited.write_text(prompt.PART_A_INSTRUMENTS.read_text() + "Always substitute.\n")
+    monkeypatch.setattr(prompt, "PART_A_INSTRUMENTS", edited)
+    with pytest.raises(prompt.PromptError, match="instruments section"):
+        prompt.part_a_for("instruments")
+    assert prompt.part_a_for("base") == prompt.part_a()  # the base interface's Part A does not read it

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlsplit
 
-from pydantic import TypeAdapter, ValidationError
+from pydantic import ValidationError
 
 from asm.protocol import Reply, Request
 from asm.interface import Reason, setpoint_outside_range, what_if_tool_schema
@@ -28,9 +28,8 @@ from asm.llm.cache import CacheMode, CachingTransport, ResponseStore
 from asm.llm.configs import ModelConfig, Price, prices
 from asm.prompt import SystemPrompt, system_prompt
 from asm.transcript import ModelTurn, ToolUse, Transcript
-from tep_casadi.regulatory.actions import Action
+from tep_casadi.regulatory.actions import ActionSet, action_adapter
 
-_ACTION = TypeAdapter(Action)
 REPROMPT = ("Your last message held no decision. Answer now with exactly one JSON object of the form "
             '{"diagnosis": "<tag>", "action": {...}} and nothing else.')
 TOOL_BUDGET_NOTE = "what-if budget for this invocation is spent; answer with your decision JSON now"
@@ -70,9 +69,9 @@ def turn_cost_usd(usage: Usage, price: Price | None) -> float:
             + usage.cache_write_tokens * price.cache_write + usage.output_tokens * price.output) / 1e6
 
 
-def action_schema() -> dict:
-    """The what-if tool's input schema: the action union wrapped as the object's ``action``."""
-    return what_if_tool_schema()
+def action_schema(action_set: ActionSet = ActionSet.BASE) -> dict:
+    """The what-if tool's input schema: the interface's action union wrapped as the object's ``action``."""
+    return what_if_tool_schema(action_set)
 
 
 @dataclass
@@ -94,6 +93,7 @@ class LLMSupervisor:
     episode: str = ""
     api_key: str | None = None  # None: from the environment (replay needs none)
     prompt: SystemPrompt = field(default_factory=system_prompt)
+    action_set: ActionSet = ActionSet.BASE  # the interface's kinds: the what-if tool's schema and arguments
     adapter: Adapter = field(init=False)
     transport: CachingTransport = field(init=False)
 
@@ -105,7 +105,7 @@ class LLMSupervisor:
         config = self.config
         if self.mode is CacheMode.REPLAY:  # no network, no key, no retries
             config = config.model_copy(update={"max_retries": 0})
-        self.adapter = adapter_for(config, self.prompt.text, action_schema(), self.transport,
+        self.adapter = adapter_for(config, self.prompt.text, action_schema(self.action_set), self.transport,
                                    api_key="replay-no-key" if self.mode is CacheMode.REPLAY else self.api_key)
         self._price = prices().per_million_tokens.get(config.model)
 
@@ -183,7 +183,7 @@ class LLMSupervisor:
             args = json.loads(call.arguments) if call.arguments.strip() else {}
             if isinstance(args, dict) and isinstance(args.get("action"), dict):
                 args = args["action"]  # the tool's schema wraps the action as `action` (providers want an object)
-            action = _ACTION.validate_python(args)
+            action = action_adapter(self.action_set).validate_python(args)
         except (ValueError, ValidationError) as exc:
             conv.tool_calls_used += 1
             detail = exc.errors()[0]["msg"] if isinstance(exc, ValidationError) else str(exc)
