@@ -170,10 +170,12 @@ class _SubstituteOnIsolation:
 
     def __init__(self, tag: str) -> None:
         self.tag, self.done = tag, False
+        self.seen: list[tuple[dict, str]] = []  # every summary it was shown: document and text
 
     def propose(self, request):
         from asm.protocol import Reply
 
+        self.seen.append((request.summary.document, request.summary.text))
         health = request.summary.document.get("instrument_health", [])
         if not self.done and any(h["tag"] == self.tag for h in health):
             self.done = True
@@ -202,6 +204,7 @@ def frozen_level():
         run = run_loop(sim, (), supervisor, ValidatorSettings(), InvocationPolicy(), source, 1000,
                        action_set=ActionSet.INSTRUMENTS)
         runs[substitute] = (sim, source, run)
+        runs[("seen", substitute)] = supervisor.seen
     return runs
 
 
@@ -337,3 +340,27 @@ def test_a_changed_instruments_section_is_refused_until_refrozen(tmp_path, monke
     with pytest.raises(prompt.PromptError, match="instruments section"):
         prompt.part_a_for("instruments")
     assert prompt.part_a_for("base") == prompt.part_a()  # the base interface's Part A does not read it
+
+
+def test_the_summary_names_the_substituted_transmitter_and_nothing_of_the_fault(frozen_level):
+    """After the substitution the summary's controller lists the transmitter out of service
+    (and no value: an oracle's loop would read the truth); before it, the field is absent.
+    Nothing shown names the fault layer's kind, or a value only the true plant has."""
+    import re
+
+    from tep_casadi.faults import FaultKind
+
+    seen = frozen_level[("seen", True)]
+    _, _, run = frozen_level[True]
+    at = next(e["time_h"] for e in run.log if any(a["accepted"] and "substitute" in a["proposal"]
+                                                  for a in e["attempts"]))
+    before = [d for d, _t in seen if d["time_h"] <= at]
+    after = [d for d, _t in seen if d["time_h"] > at + 0.05]
+    assert before and after
+    assert all("substituted" not in d.get("controller", {}) for d in before)
+    assert all(d["controller"]["substituted"] == ["reactor_level"] for d in after)
+    text = "\n".join(json.dumps(d) + t for d, t in seen)
+    assert not [k.value for k in FaultKind if re.search(rf"\b{k.value}\b", text)]
+    sim, _, _ = frozen_level[True]
+    inferred = sim.substituted["reactor_level"]  # what the loop reads, to full precision
+    assert f"{inferred:.6g}" not in text
