@@ -43,6 +43,9 @@ class ScenarioClass(str, Enum):
     STUCK_VALVE = "V"  # a valve the regulatory layer cannot work around stops following its command
     COMPOUND = "C"  # a second fault arrives while the first is being handled
     RESTORATION = "R"  # a fault that clears, after which production must be restored
+    # the third suite: faults no standing protection or procedure addresses, which only a
+    # sequence of bounded set-point moves answers (the paper's own stated limitation)
+    UNANTICIPATED = "U"
 
 
 class Endpoint(str, Enum):
@@ -133,7 +136,7 @@ class Scenario(_Frozen):
         prefix = self.scenario_class.value
         if not (self.id.startswith(prefix) and self.id[1:].isdigit()):
             raise ValueError(f"scenario id {self.id!r} must be {prefix}<n> for class {prefix}")
-        later = self.scenario_class in V2_CLASSES
+        later = self.scenario_class in ENDPOINT_CLASSES
         if later and self.endpoint is None:
             raise ValueError(f"scenario {self.id}: class {prefix} needs an endpoint "
                              f"({', '.join(e.value for e in Endpoint)})")
@@ -151,6 +154,7 @@ class Scenario(_Frozen):
 V1_CLASSES = (ScenarioClass.NO_INTERVENTION, ScenarioClass.SAFETY_GAP, ScenarioClass.QUALITY_GAP)
 V2_CLASSES = (ScenarioClass.MISLEADING_SENSOR, ScenarioClass.STUCK_VALVE, ScenarioClass.COMPOUND,
               ScenarioClass.RESTORATION)
+ENDPOINT_CLASSES = V2_CLASSES + (ScenarioClass.UNANTICIPATED,)  # the classes judged by their endpoint
 # added with the second and third suites, absent from the earlier suites' hashes
 _LATER_FIELDS = {"faults": [], "endpoint": None, "interface": ActionSet.BASE.value}
 
