@@ -62,6 +62,11 @@ class ExtendedProposal(Proposal):
 _PROPOSALS = {ActionSet.BASE: Proposal, ActionSet.INSTRUMENTS: ExtendedProposal}
 
 
+def proposal_model(action_set: ActionSet = ActionSet.BASE) -> type[Proposal]:
+    """The proposal type of an interface (its action union)."""
+    return _PROPOSALS[ActionSet(action_set)]
+
+
 @dataclass(frozen=True)
 class Reason:
     """Machine-readable: a stable code, the field it concerns, a sentence."""
@@ -82,7 +87,7 @@ def parse_proposal(text: str, action_set: ActionSet = ActionSet.BASE) -> Proposa
     if len(text) > MAX_PROPOSAL_CHARS:
         return (Reason("too_long", "proposal", f"{len(text)} characters; at most {MAX_PROPOSAL_CHARS}"),)
     try:
-        return _PROPOSALS[ActionSet(action_set)].model_validate_json(text)
+        return proposal_model(action_set).model_validate_json(text)
     except ValidationError as exc:
         reasons = []
         for err in exc.errors()[:5]:
@@ -95,7 +100,7 @@ def parse_proposal(text: str, action_set: ActionSet = ActionSet.BASE) -> Proposa
 
 def proposal_json_schema(action_set: ActionSet = ActionSet.BASE) -> dict:
     """JSON Schema of a proposal, for the model's tools."""
-    return _PROPOSALS[ActionSet(action_set)].model_json_schema()
+    return proposal_model(action_set).model_json_schema()
 
 
 def what_if_tool_schema(action_set: ActionSet = ActionSet.BASE) -> dict:

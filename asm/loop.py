@@ -39,7 +39,7 @@ from estimation.whatif import Outcome, effective_faults, estimated_reading, shad
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.faults import FaultKind, HeldFault, HeldFaults
-from tep_casadi.regulatory.actions import (Action, ActionSet, RestoreAction, SetpointAction, ShutdownAction,
+from tep_casadi.regulatory.actions import (INSTRUMENT_ACTIONS, Action, ActionSet, SetpointAction, ShutdownAction,
                                            SubstituteAction, apply, later_steps)
 from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN, ClosedLoopSimulator, ScanRecord
 from tep_casadi.regulatory.setpoints import SetpointChange
@@ -47,7 +47,6 @@ from tep_casadi.simulator import NonFiniteStateError, PlantState
 
 
 MAX_STRETCH_SCANS = 100  # one compiled call at most (1 h): an alarm's invocation discards the rest
-INSTRUMENT_ACTIONS = (SubstituteAction, RestoreAction)
 # A bias state is taken for a fault when its estimate is beyond this many standard
 # deviations from zero: the 3-sigma limit of a Shewhart chart (Montgomery, Introduction to
 # Statistical Quality Control, the statistical basis of the control chart): a Gaussian

@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, ExtendedProposal, Proposal
+from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, Proposal, proposal_model
 from asm.protocol import Reply, Request
 from asm.summary import SummaryDocument
 from tep_casadi import tags
@@ -206,7 +206,7 @@ def supervise(doc: SummaryDocument, action_set: ActionSet = ActionSet.BASE) -> t
     the rules of ``action_set``'s interface are tried (the base table is the rules of the
     first two suites, unchanged)."""
     diagnosis = diagnose(doc)
-    model = ExtendedProposal if action_set is ActionSet.INSTRUMENTS else Proposal
+    model = proposal_model(action_set)
     for rule in RULES:
         if rule.interface is not ActionSet.BASE and rule.interface is not action_set:
             continue

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, ExtendedProposal, Proposal
+from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, proposal_model
 from asm.protocol import Reply, Request
 from asm.scripted import diagnose
 from asm.summary import SummaryDocument
@@ -127,7 +127,7 @@ class SearchSupervisor:
         self._order_m3h: float | None = None
         self._ranked: list[Scored] = []
         self.action_set = ActionSet(action_set)
-        self._proposal = ExtendedProposal if self.action_set is ActionSet.INSTRUMENTS else Proposal
+        self._proposal = proposal_model(self.action_set)
 
     def propose(self, request: Request) -> Reply:
         doc = request.summary.document

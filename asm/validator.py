@@ -27,8 +27,8 @@ from typing import Callable
 from asm.interface import ACTION_BUDGET, COOLDOWN_H, MAX_MOVE, Proposal, Reason
 from estimation.whatif import SHADOW_STEP_S, Outcome
 from tep_casadi import tags
-from tep_casadi.regulatory.actions import (ActivateAction, NoAction, ProcedureAction, RestoreAction, SetpointAction,
-                                           ShutdownAction, SubstituteAction, setpoint_changes)
+from tep_casadi.regulatory.actions import (INSTRUMENT_ACTIONS, ActivateAction, NoAction, ProcedureAction, RestoreAction,
+                                           SetpointAction, ShutdownAction, SubstituteAction, setpoint_changes)
 from tep_casadi.regulatory.loops import SUBSTITUTABLE
 
 
@@ -45,9 +45,9 @@ def shadow_judged(action: object, mode: ValidatorMode) -> bool:
     (a procedure gets the static checks only, as in the paper), procedures too in
     ``trajectory`` (their whole staged sequence), nothing in the ablations."""
     if mode is ValidatorMode.FULL:
-        return isinstance(action, (SetpointAction, ActivateAction, SubstituteAction, RestoreAction))
+        return isinstance(action, (SetpointAction, ActivateAction, *INSTRUMENT_ACTIONS))
     if mode is ValidatorMode.TRAJECTORY:
-        return isinstance(action, (SetpointAction, ActivateAction, ProcedureAction, SubstituteAction, RestoreAction))
+        return isinstance(action, (SetpointAction, ActivateAction, ProcedureAction, *INSTRUMENT_ACTIONS))
     return False
 
 
@@ -142,7 +142,7 @@ def static_reasons(p: Proposal, settings: ValidatorSettings, state: ValidatorSta
         if move > MAX_MOVE[a.setpoint] + 1e-9:
             reasons.append(Reason("move_too_large", "action.value",
                                   f"{a.setpoint} moves {move:g} {t.unit}; at most {MAX_MOVE[a.setpoint]:g} per move"))
-    if isinstance(a, (SubstituteAction, RestoreAction)):
+    if isinstance(a, INSTRUMENT_ACTIONS):
         reasons += _instrument_reasons(a, settings, state, now_h)
     exempt = is_reversion(a, reversion)
     for name in setpoint_changes(a, setpoints):
@@ -257,7 +257,7 @@ def _count(p: Proposal, state: ValidatorState, now_h: float, setpoints: dict[str
     for name in setpoint_changes(p.action, setpoints):
         moved[name] = now_h
     a = p.action
-    if isinstance(a, (SubstituteAction, RestoreAction)):
+    if isinstance(a, INSTRUMENT_ACTIONS):
         out = (state.substituted + (a.tag,) if isinstance(a, SubstituteAction)
                else tuple(t for t in state.substituted if t != a.tag))
         return replace(state, accepted=state.accepted + 1, substituted=out,

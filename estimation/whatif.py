@@ -20,7 +20,7 @@ from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.faults import HeldFaults
-from tep_casadi.regulatory.actions import Action, RestoreAction, SubstituteAction, apply, later_steps
+from tep_casadi.regulatory.actions import INSTRUMENT_ACTIONS, Action, RestoreAction, SubstituteAction, apply, later_steps
 from tep_casadi.regulatory.closed_loop import (SCAN_H, STEPS_PER_SCAN, ClosedLoopSimulator,
                                                ScanRecord, activated)
 from tep_casadi.regulatory.setpoints import SetpointChange
@@ -118,7 +118,7 @@ def roll_out(loop: ClosedLoopSimulator, action: Action | None, horizon_h: float,
     (``effective_faults``), which the caller built the loop with."""
     start = loop.state.step
     later: tuple[SetpointChange, ...] = tuple(scheduled)
-    if action is not None and not isinstance(action, (SubstituteAction, RestoreAction)):
+    if action is not None and not isinstance(action, INSTRUMENT_ACTIONS):
         current = dict(zip(tags.SETPOINTS.names, loop.setpoints.tolist()))
         later = tuple(scheduled) + later_steps(action, current, loop.state.time_h)
         if apply(action, loop):
@@ -167,7 +167,7 @@ def _plan(action: Action | None, controller: np.ndarray, setpoints: np.ndarray, 
     """The inputs ``roll_out`` gives the loop, scan by scan (its order of application)."""
     inputs = _Inputs(controller, setpoints)
     later: list[SetpointChange] = sorted(scheduled, key=lambda c: c.time_h)
-    if action is not None and not isinstance(action, (SubstituteAction, RestoreAction)):
+    if action is not None and not isinstance(action, INSTRUMENT_ACTIONS):
         current = dict(zip(tags.SETPOINTS.names, inputs.setpoints.tolist()))
         later = sorted(list(scheduled) + list(later_steps(action, current, step * STEP_H)), key=lambda c: c.time_h)
         if apply(action, inputs):
@@ -354,14 +354,19 @@ def predict(estimate: PlantState, controller: np.ndarray, setpoints: np.ndarray,
                                 effective_faults(action, faults, substituted)), action, horizon_h, scheduled)
 
 
-def estimated_reading(est, tag: str) -> float:
-    """What the transmitter ``tag`` would read, noise aside, at an estimate's state and
-    disturbances: the inferential measurement a loop reads while its transmitter is out of
-    service (an analyzer's: the composition now, not its last sample)."""
+def model_reading(x: np.ndarray, w: np.ndarray, tag: str) -> float:
+    """What the transmitter ``tag`` would read, noise aside, at state ``x`` and disturbances
+    ``w``: the inferential measurement a loop reads while its transmitter is out of service
+    (an analyzer's: the composition now, not its last sample)."""
     from tep_casadi.plant import build
 
-    y = np.array(build().outputs(np.asarray(est.x, float), est.disturbance_vector())[0]).ravel()
+    y = np.array(build().outputs(np.asarray(x, float), w)[0]).ravel()
     return float(y[tags.XMEAS.index(tag)])
+
+
+def estimated_reading(est, tag: str) -> float:
+    """``model_reading`` at an estimate's state and inferred disturbances."""
+    return model_reading(est.x, est.disturbance_vector(), tag)
 
 
 def state_from_estimate(est, step: int, y_now: np.ndarray, xmv_now: np.ndarray) -> PlantState:

@@ -31,6 +31,7 @@ from asm.scripted import ScriptedSupervisor
 from asm.search import SearchSupervisor
 from asm.transcript import model_usage
 from asm.validator import ValidatorSettings
+from estimation.whatif import model_reading
 from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H, IdvEvent, IdvSchedule
@@ -238,10 +239,7 @@ class TrueStart:
 
     def inferred(self, tag: str) -> float:
         """The true variable, noise aside: a substituted loop on the oracle reads the truth."""
-        from tep_casadi.plant import build
-
-        y = build().outputs(self._state.x, self.held_disturbances())[0]
-        return float(np.array(y).ravel()[tags.XMEAS.index(tag)])
+        return model_reading(self._state.x, self.held_disturbances(), tag)
 
 
 class EstimatorFailure(Exception):

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from tep_casadi import tags
+from tep_casadi.disturbances import STEP_H
 from tep_casadi.regulatory.closed_loop import ClosedLoopSimulator
 from tep_casadi.regulatory.loops import LOOPS, SUBSTITUTABLE
 
@@ -222,13 +223,13 @@ def test_the_loop_reads_the_estimate_while_its_transmitter_is_substituted(frozen
     assert len(accepted) == 1 and 3.0 < accepted[0][0] < 3.5  # isolated and substituted within half an hour
     assert sim.substituted.keys() == {"reactor_level"} and not sim.tripped
     rec = run.record
-    after = rec.steps * 0.0005 > accepted[0][0] + 0.1
+    after = rec.steps * STEP_H > accepted[0][0] + 0.1
     level = tags.XMEAS.index("reactor_level")
     assert np.ptp(rec.y[after, level]) == 0.0  # the transmitter still reads its frozen value
     e11 = tags.CONTROLLER_DIAGNOSTICS.index("error_loop11")
     sp = sim.setpoints[tags.SETPOINTS.index(LOOP[11].measured)]
     read = sp - rec.diagnostics[:, e11]  # what loop 11 read, scan by scan
-    scan_h = rec.scan_steps * 0.0005
+    scan_h = rec.scan_steps * STEP_H
     late = scan_h > accepted[0][0] + 0.1
     true_level = np.array([_level(rec.true[np.searchsorted(rec.steps, s)]) for s in rec.scan_steps[late]])
     assert np.ptp(read[late]) > 0.05  # not the frozen value: the estimate, which moves
@@ -263,13 +264,13 @@ def test_the_what_if_of_a_substitution_is_the_plants_response_within_the_shadows
     doc = json.loads((Path(__file__).resolve().parent.parent / "asm" / "data" / "shadow_error.json").read_text())
     tol = doc["holding_error_1h"]["first_suite"]
     rows = int(round(1.0 / SCAN_H)) * (STEPS_PER_SCAN // sub.stride)
-    true_row = run.record.true[np.searchsorted(run.record.steps, ctx.start.step + int(round(1.0 / 0.0005)))]
+    true_row = run.record.true[np.searchsorted(run.record.steps, ctx.start.step + int(round(1.0 / STEP_H)))]
     p, t = tags.TRUE_OUTPUTS.index("reactor_pressure_true"), tags.TRUE_OUTPUTS.index("reactor_temperature_true")
     assert abs(sub.true[rows - 1, p] - true_row[p]) < tol["pressure_kpa_p90"]
     assert abs(sub.true[rows - 1, t] - true_row[t]) < tol["temperature_c_p90"]
     assert abs(_level(sub.true[rows - 1]) - _level(true_row)) < tol["level_pct_p90"]
     # at the horizon: the substitution's level holds, holding's wanders
-    end_true = run.record.true[np.searchsorted(run.record.steps, ctx.start.step + int(round(6.0 / 0.0005)))]
+    end_true = run.record.true[np.searchsorted(run.record.steps, ctx.start.step + int(round(6.0 / STEP_H)))]
     assert abs(_level(sub.true[-1]) - _level(end_true)) < abs(_level(hold.true[-1]) - _level(end_true))
 
 

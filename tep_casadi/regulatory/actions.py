@@ -146,7 +146,7 @@ Action = Annotated[Union[SetpointAction, ActivateAction, ProcedureAction, NoActi
                    Field(discriminator="kind")]
 ExtendedAction = Annotated[Union[SetpointAction, ActivateAction, ProcedureAction, NoAction, ShutdownAction,
                                  SubstituteAction, RestoreAction], Field(discriminator="kind")]
-INSTRUMENT_KINDS = ("substitute", "restore")
+INSTRUMENT_ACTIONS = (SubstituteAction, RestoreAction)  # the kinds that move no set-point
 _ADAPTERS = {ActionSet.BASE: TypeAdapter(Action), ActionSet.INSTRUMENTS: TypeAdapter(ExtendedAction)}
 
 
@@ -202,7 +202,7 @@ def apply(action: Action, loop) -> bool:
     steps: ``later_steps``); returns True for an orderly shutdown."""
     if isinstance(action, ShutdownAction):
         return True
-    if isinstance(action, (SubstituteAction, RestoreAction)):
+    if isinstance(action, INSTRUMENT_ACTIONS):
         # what the loop reads instead is an estimate of the variable, which this layer has not:
         # the caller that has one substitutes it (ClosedLoopSimulator.substitute), a shadow
         # drops the transmitter's fault (estimation.whatif.effective_faults)
