@@ -12,6 +12,7 @@ import json
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from pydantic import ValidationError
@@ -360,6 +361,13 @@ def _cmd_soundness(args: argparse.Namespace) -> int:
     settings = Settings(tuple(horizons), tuple(floors), *(() if args.temperature_floor is None
                                                           else (args.temperature_floor,)),
                         **({"bias_tags": BIAS_TAGS} if args.bias_start else {}), fdi=args.fdi_start)
+    if args.starts is not None:
+        only = tuple(x.strip() for x in args.starts.split(","))
+        unknown = [x for x in only if x not in settings.available]
+        if unknown or not all(only):
+            raise plant_cli.BadInput(f"argument --starts: {', '.join(unknown) or repr(args.starts)} is not a start of "
+                                     f"this study (one of: {', '.join(settings.available)})")
+        settings = replace(settings, only=tuple(dict.fromkeys(only)))
     if args.campaign is not None:
         if not (Path(args.campaign) / "manifest.json").is_file():
             raise plant_cli.BadInput(f"argument --campaign: {args.campaign} is not a campaign directory "
@@ -597,6 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
     snd.add_argument("--fdi-start", action="store_true",
                      help="also judge every proposal from the fault-isolating estimate (start ekf-fdi, the -fdi "
                           "configurations' shadow)")
+    snd.add_argument("--starts", default=None, metavar="START,...",
+                     help="judge from these shadow starts alone (default: every one: ekf, nominal, oracle, and "
+                          "ekf-bias, ekf-fdi when asked for)")
     snd.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
     snd.add_argument("--out", default=None, help="output directory (default: CAMPAIGN/soundness)")
     snd.add_argument("--resume", action="store_true",

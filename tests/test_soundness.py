@@ -186,3 +186,27 @@ def test_the_fdi_start_is_judged_beside_the_others_and_changes_none_of_theirs(ti
     assert ja[0].truth == jb[0].truth
     assert {k: v for k, v in jb[0].verdict.items() if k[1] != FDI_START} == ja[0].verdict
     assert {k[1] for k in jb[0].verdict} == set(STARTS) | {FDI_START}
+
+
+def test_judging_from_some_starts_gives_their_verdicts_and_no_others(tiny, instants):
+    """``--starts``: a judgement from a subset of the starts is the full judgement's
+    verdicts for those starts, the same labels, and no verdict from the others."""
+    from scenarios.studies.soundness import judge
+
+    (inst, draw), = stress_draws(instants, 1, 7, 6.0)
+    full, some = Settings((6.0,), (50.0,)), Settings((6.0,), (50.0,), only=("oracle", "ekf"))
+    assert some.starts == ("ekf", "oracle")  # in the study's order, whatever the order asked
+    (jf,), _ = judge(inst, [draw], full)
+    (js,), errors = judge(inst, [draw], some)
+    assert js.truth == jf.truth
+    assert js.verdict == {k: v for k, v in jf.verdict.items() if k[1] in ("ekf", "oracle")}
+    assert {e.start for e in errors} == {"ekf", "oracle"}
+
+
+@pytest.mark.parametrize("starts, named", [("oracle,ekf-fdi", "ekf-fdi"), ("oracle,", "'oracle,'"),
+                                           ("truth", "truth")])
+def test_a_start_the_study_has_not_is_one_line(starts, named, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "scenarios.cli", "study", "soundness", "--stress", "5", "--out", "x",
+                        "--starts", starts], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and f"--starts: {named} is not a start" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "x").exists()

@@ -158,10 +158,17 @@ class Settings:
     temperature_floor_c: float = DEFAULT.temperature_margin_floor_c
     bias_tags: tuple[str, ...] = ()  # also judge from an EKF with these bias states (start "ekf-bias")
     fdi: bool = False  # also judge from the fault-isolating estimate (start "ekf-fdi")
+    only: tuple[str, ...] = ()  # judge from these starts alone (empty: every start above)
+
+    @property
+    def available(self) -> tuple[str, ...]:
+        return STARTS + ((BIAS_START,) if self.bias_tags else ()) + ((FDI_START,) if self.fdi else ())
 
     @property
     def starts(self) -> tuple[str, ...]:
-        return STARTS + ((BIAS_START,) if self.bias_tags else ()) + ((FDI_START,) if self.fdi else ())
+        # the shadow's rollouts from each start are most of a judgement's cost: a study that
+        # compares two starts need not pay for the others
+        return tuple(s for s in self.available if not self.only or s in self.only)
 
 
 # -- phase 1: the episodes and their instants ----------------------------------------------
@@ -343,6 +350,8 @@ def judge(instant: Instant, draws: Sequence[Draw], settings: Settings) -> tuple[
     errors: list[PathError] = []
     predicted: dict[tuple[str, str], list[list]] = {}  # (start, mode) -> outcomes[h][a]
     for name, ctx in contexts(instant.context, instant.truth).items():
+        if name not in settings.starts:
+            continue
         stride = shadow_stride(ctx.step_s)
         single = batched_paths(ctx.start, ctx.controller, ctx.setpoints, acts, max(horizons), ctx.w_held, ctx.step_s,
                                ctx.faults)
