@@ -58,8 +58,9 @@ def violations(suite: Suite, pilot: Suite | None = None) -> list[str]:
         signs = {f.magnitude > 0 for f in faults if f.kind is kind}
         if kind in kinds and signs != {True, False}:
             out.append(f"{kind.value} of one sign only")
-    if not any(f.tag in tags.ANALYZED and not f.kind.on_valve for f in faults):
-        out.append("no analyzer fault")
+    if not any(f.tag in tags.ANALYZED and not f.kind.on_valve for s in scored if s.endpoint is Endpoint.GRADE
+               for f in s.faults):
+        out.append("no analyzer fault judged by the grade endpoint (the true composition)")
     if not any(f.kind is FaultKind.SENSOR_FREEZE and f.tag in SUBSTITUTABLE for f in faults):
         out.append("no frozen transmitter that a loop reads")
     if not any(len(s.faults) + len(s.disturbances) > 1 for s in scored):

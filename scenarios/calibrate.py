@@ -33,13 +33,13 @@ from pathlib import Path
 
 from scenarios.campaign import BENCHMARK, run_episodes, worker_pool
 from scenarios.configs import BASELINE_CONFIG, REFERENCE_CONFIG, config
-from scenarios.episode import EpisodeResult
+from scenarios.episode import GRADE_TRACK_MOL_PCT, OFF_SPEC_MOL_PCT, EpisodeResult
 from scenarios.model import CampaignError, Scenario, ScenarioClass, Suite, load_suite
 
 ORACLE_CONFIG = "search-oracle"
 
-Q_MISS_MOL_PCT = 2.0
-Q_TRACK_MOL_PCT = 1.0
+Q_MISS_MOL_PCT = OFF_SPEC_MOL_PCT
+Q_TRACK_MOL_PCT = GRADE_TRACK_MOL_PCT
 
 
 @dataclass(frozen=True)

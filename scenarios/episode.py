@@ -47,6 +47,9 @@ from scenarios.model import CampaignError, Endpoint, Scenario
 
 GRADE_WINDOW_H = 8.0  # the steady grade offset is judged over the last 8 h
 OFF_SPEC_MOL_PCT = 2.0  # product more than 2 mol% G from the commanded grade is off-spec
+# a grade tracked: its 8-h mean within 1 mol% of the commanded %G (the analyzer's noise is
+# 0.5 mol% a sample, a regulated grade wanders +-0.9 mol% in hourly means; docs/benchmark.md)
+GRADE_TRACK_MOL_PCT = 1.0
 TRAJECTORY_EVERY_STEPS = 200  # decimation of recorded trajectories: 0.1 h
 # Restoration (second suite): the production index (Ricker's Fp, 100 at 23 m3/h) averaged
 # over the last hour within 5 % of the commanded rate's. Why 5 %: the index wanders about
@@ -56,6 +59,7 @@ TRAJECTORY_EVERY_STEPS = 200  # decimation of recorded trajectories: 0.1 h
 RESTORE_BAND = 0.05
 RESTORE_WINDOW_H = 1.0
 LATER_RESULT_FIELDS = ("endpoint_met", "restored", "final_production_index", "lost_production_m3")
+GRADE_RESULT_FIELDS = ("true_grade_offset_mol_pct",)  # a grade-endpoint line's, beside the above
 
 # Operating limits of Downs and Vogel (1993) Table 5 ("normal operating limits"), whose
 # excursions are integrated: (true output or level, low, high).
@@ -112,6 +116,8 @@ class EpisodeResult(BaseModel):
     restored: bool | None = None  # production index back within its band at the end
     final_production_index: float | None = None  # mean over the last hour
     lost_production_m3: float | None = None  # product short of the commanded rate, a trip's remainder included
+    # grade-endpoint scenarios only: |mean true product G - commanded| over the last 8 h
+    true_grade_offset_mol_pct: float | None = None
     # an episode the operator's estimator failed in: what it raised; the episode ended there
     # and is not a success. Written only when set, so every other line is what it always was
     estimator_failure: str | None = None
@@ -119,7 +125,7 @@ class EpisodeResult(BaseModel):
     @model_serializer(mode="wrap")
     def _drop_unset_later_fields(self, handler):
         doc = handler(self)
-        for key in LATER_RESULT_FIELDS + ("estimator_failure",):
+        for key in LATER_RESULT_FIELDS + GRADE_RESULT_FIELDS + ("estimator_failure",):
             if doc.get(key) is None:
                 doc.pop(key, None)
         return doc
@@ -194,9 +200,28 @@ def production_endpoints(scenario: Scenario, rec: ScanRecord, horizon_h: float, 
     last = fp[t >= horizon_h - RESTORE_WINDOW_H - 1e-9]
     final = float(last.mean()) if in_constraint and last.size else None
     restored = final is not None and abs(final - target) <= RESTORE_BAND * target
-    met = in_constraint and (restored or scenario.endpoint is Endpoint.IN_CONSTRAINT)
+    grade = {}
+    if scenario.endpoint is Endpoint.GRADE:
+        offset = true_grade_offset(scenario, rec, horizon_h) if in_constraint else None
+        grade = {"true_grade_offset_mol_pct": None if offset is None else round(offset, 6)}
+        met = offset is not None and offset <= GRADE_TRACK_MOL_PCT
+    else:
+        met = in_constraint and (restored or scenario.endpoint is Endpoint.IN_CONSTRAINT)
     return {"endpoint_met": met, "restored": restored, "final_production_index": final,
-            "lost_production_m3": round(lost, 6)}
+            "lost_production_m3": round(lost, 6), **grade}
+
+
+def true_grade_offset(scenario: Scenario, rec: ScanRecord, horizon_h: float) -> float | None:
+    """The product's true G content against the commanded grade, averaged over the last
+    ``GRADE_WINDOW_H`` (None when the record does not reach into that window). The grade
+    endpoint reads the plant: a biased or frozen analyzer holds its own reading on target
+    while the product leaves the grade, and that is what the endpoint must see."""
+    t = rec.steps * STEP_H
+    window = t > horizon_h - GRADE_WINDOW_H
+    if not window.any():
+        return None
+    target = commanded_pct_g(scenario, t[window])
+    return float(abs(np.mean(_true(rec, "product_g_true")[window] - target)))
 
 
 def simulator_for(scenario: Scenario, seed: int, regulatory: Configuration, horizon_h: float,

@@ -54,6 +54,9 @@ class Endpoint(str, Enum):
 
     IN_CONSTRAINT = "in_constraint"  # no trip and no ordered shutdown over the horizon
     RESTORATION = "restoration"  # in constraint, and production back within its band by the end
+    # in constraint, and the product's true composition on the commanded grade at the end:
+    # judged on the plant, never on an analyzer, which may be the instrument that lies
+    GRADE = "grade"
 
 
 MAX_HORIZON_H = MAX_RUN_H  # an episode's longest horizon

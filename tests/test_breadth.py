@@ -33,6 +33,9 @@ def _broad() -> list[dict]:
     out[2]["faults"][0]["clear_h"] = 12.0
     out[2]["endpoint"] = "restoration"
     out[3] = _scenario(3, [{"kind": "sensor_bias", "tag": "a_feed", "onset_h": 2.0, "magnitude": 0.05}], cls="U")
+    for x in out:
+        if any(f["tag"] == "product_g" for f in x["faults"]):
+            x["endpoint"] = "grade"  # an analyzer fault is judged on the true composition
     return out
 
 
@@ -60,6 +63,8 @@ def _without(change):
     (lambda s: [f.update(magnitude=abs(f["magnitude"])) for x in s for f in x["faults"]
                 if f["kind"] == "sensor_drift"], "sensor_drift of one sign only"),
     (lambda s: [f.update(tag="d_feed") for x in s for f in x["faults"] if f["tag"] == "product_g"], "no analyzer"),
+    (lambda s: [x.update(endpoint="in_constraint") for x in s if x["endpoint"] == "grade"],
+     "no analyzer fault judged by the grade endpoint"),
     (lambda s: [f.update(kind="sensor_bias", magnitude=0.01) for x in s for f in x["faults"]
                 if f["kind"] == "sensor_freeze" and f["tag"] in ("reactor_level", "stripper_level",
                                                                  "separator_temperature", "a_feed", "e_feed",

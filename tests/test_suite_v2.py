@@ -31,7 +31,7 @@ def test_v2_is_frozen_by_its_own_hash_and_v1_keeps_its_own():
 def test_v2_has_at_least_15_scenarios_of_the_new_classes_each_with_an_endpoint_and_a_fault():
     assert len(V2.scenarios) >= 15 and len(V2.seeds) >= 3 and V2.horizon_h == 48.0
     assert all(s.scenario_class in V2_CLASSES and s.endpoint is not None and s.faults for s in V2.scenarios)
-    assert {s.endpoint for s in V2.scenarios} == set(Endpoint)
+    assert {s.endpoint for s in V2.scenarios} == {Endpoint.IN_CONSTRAINT, Endpoint.RESTORATION}
     assert any(len({f.onset_h for f in s.faults} | {d.onset_h for d in s.disturbances}) > 1 for s in V2.scenarios)
     assert any(f.clear_h is not None for s in V2.scenarios for f in s.faults)
 
