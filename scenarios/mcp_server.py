@@ -32,13 +32,13 @@ from typing import Annotated, Any
 
 from mcp.server.mcpserver import Context, MCPServer
 from mcp.server.mcpserver.exceptions import ToolError
-from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError, WithJsonSchema
+from pydantic import BaseModel, ConfigDict, ValidationError, WithJsonSchema
 
 from asm.interface import ACTION_BUDGET, Diagnosis, WHAT_IF_CALLS, setpoint_outside_range
-from asm.prompt import part_a, part_b_document, part_b_text
+from asm.prompt import part_a_for, part_b_document, part_b_text
 from asm.protocol import Reply, ShadowStart
 from tep_casadi.files import DirectoryLock, Locked, atomic_write
-from tep_casadi.regulatory.actions import Action
+from tep_casadi.regulatory.actions import ActionSet, action_adapter
 
 from scenarios.campaign import _package_version as package_version
 from scenarios.campaign import make_out
@@ -46,7 +46,6 @@ from scenarios.configs import Config
 from scenarios.episode import EpisodeResult, EpisodeSession, invocation_log
 from scenarios.model import CampaignError, Scenario
 
-_ACTION = TypeAdapter(Action)
 EPISODE_LINE = "episodes.jsonl"
 EPISODE_LOG = "episode.log.jsonl"
 SUPERVISOR_RECORD = "supervisor.json"
@@ -71,10 +70,20 @@ def _inlined(schema: dict) -> dict:
     return walk(schema)
 
 
-ACTION_SCHEMA = _inlined(_ACTION.json_schema())
-# the parameter's type is any JSON value: the interface itself parses it, so a malformed
-# action gets the interface's reasons (as a model's would), never the SDK's type error
-ActionArgument = Annotated[Any, WithJsonSchema(ACTION_SCHEMA)]
+def action_schema(action_set: ActionSet = ActionSet.BASE) -> dict:
+    """The JSON Schema of one interface's actions, as a tool parameter's."""
+    return _inlined(action_adapter(action_set).json_schema())
+
+
+ACTION_SCHEMA = action_schema()  # the first two suites' interface
+
+
+def _action_argument(action_set: ActionSet):
+    # the parameter's type is any JSON value: the interface itself parses it, so a malformed
+    # action gets the interface's reasons (as a model's would), never the SDK's type error
+    return Annotated[Any, WithJsonSchema(action_schema(action_set))]
+
+
 DiagnosisArgument = Annotated[Any, WithJsonSchema({"type": "string", "enum": [d.value for d in Diagnosis]})]
 
 
@@ -152,6 +161,8 @@ class SupervisoryTask:
         self._out = out
         self._configuration = config.regulatory.configuration
         self._instrument_health = config.shadow_start is ShadowStart.FDI
+        self.action_set = scenario.interface  # the suite's interface: its actions, schema and prompt sections
+        self._actions = action_adapter(self.action_set)
         self._lock = threading.Lock()
         self.client = ClientRecord()
         self._invocation = 1 if self._session.request is not None else 0
@@ -174,7 +185,8 @@ class SupervisoryTask:
                               document=json.loads(req.summary.json()))
 
     def describe(self) -> str:
-        return part_b_text(part_b_document(self._configuration, instrument_health=self._instrument_health))
+        return part_b_text(part_b_document(self._configuration, instrument_health=self._instrument_health,
+                                           action_set=self.action_set))
 
     def what_if(self, action: Any) -> WhatIfOut:
         with self._lock:
@@ -183,7 +195,7 @@ class SupervisoryTask:
                 return WhatIfOut(error="tool_budget_exhausted", detail=f"{WHAT_IF_CALLS} what-if calls per invocation "
                                  "are spent; propose now", what_if_left=0)
             try:
-                parsed = None if action is None else _ACTION.validate_python(action)
+                parsed = None if action is None else self._actions.validate_python(action)
             except ValidationError as exc:
                 self._what_if_used += 1  # counted as a model's tool call is, a malformed one included
                 err = exc.errors()[0]
@@ -325,7 +337,8 @@ def _end_on_signals(claim: Claim | None) -> None:
 
 def build_server(task: SupervisoryTask) -> MCPServer:
     """The MCP server of ``task``: five tools, Part A of the prompt as its instructions."""
-    server = MCPServer("tep-asm", instructions=part_a(), version=package_version())
+    server = MCPServer("tep-asm", instructions=part_a_for(task.action_set), version=package_version())
+    ActionArgument = _action_argument(task.action_set)
 
     def _record_client(ctx: Context) -> None:
         try:
@@ -353,17 +366,23 @@ def build_server(task: SupervisoryTask) -> MCPServer:
         _record_client(ctx)
         return task.describe()
 
-    @server.tool(description=f"What if: the shadow simulator's outcome of applying the action now, against "
-                             f"holding, over the validator's horizon. At most {WHAT_IF_CALLS} calls per invocation.")
-    def what_if(action: ActionArgument, ctx: Context) -> str:
+    def what_if(action, ctx: Context) -> str:
         _record_client(ctx)
         return _call(task.what_if, action)
 
-    @server.tool(description="Propose one action with one diagnosis. The interface and the validator judge it; "
-                             "a rejected proposal may be revised once. The episode then runs to the next invocation.")
-    def propose(action: ActionArgument, diagnosis: DiagnosisArgument, ctx: Context) -> str:
+    def propose(action, diagnosis: DiagnosisArgument, ctx: Context) -> str:
         _record_client(ctx)
         return _call(task.propose, action, diagnosis)
+
+    # the action parameter's schema is the task's interface's, known only here: set as the
+    # annotation object itself (a module-level name would fix one interface for every task)
+    what_if.__annotations__["action"] = propose.__annotations__["action"] = ActionArgument
+    server.tool(description=f"What if: the shadow simulator's outcome of applying the action now, against "
+                            f"holding, over the validator's horizon. At most {WHAT_IF_CALLS} calls per "
+                            "invocation.")(what_if)
+    server.tool(description="Propose one action with one diagnosis. The interface and the validator judge it; "
+                            "a rejected proposal may be revised once. The episode then runs to the next "
+                            "invocation.")(propose)
 
     @server.tool(description="Where the episode stands: time, invocation, attempt, what-if calls and actions "
                              "left; at the end, whether the plant tripped.")

@@ -179,3 +179,35 @@ def test_a_client_that_leaves_early_leaves_nothing(tmp_path):
     status = asyncio.run(leave())
     assert not status["finished"] and status["invocation"] == 1
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_an_instrument_interface_episode_offers_and_judges_the_instrument_actions(tmp_path):
+    """A scenario in the interface with the instrument actions gets them in the tools'
+    schema, Part A's and Part B's sections on them, and a what-if of a substitution; a
+    first-suite scenario's tools neither offer nor accept them."""
+    from asm.prompt import part_a, part_a_for
+    from scenarios.model import Scenario
+    from tep_casadi.regulatory.actions import ActionSet
+
+    frozen = Scenario.model_validate({
+        "id": "M1", "class": "M", "description": "level transmitter frozen", "diagnosis": ["sensor_fault"],
+        "faults": [{"kind": "sensor_freeze", "tag": "reactor_level", "onset_h": 1.0}], "endpoint": "in_constraint",
+        "interface": "instruments"})
+    wide = SupervisoryTask(frozen, 1, config("scripted-oracle"), 2.5)
+    narrow = SupervisoryTask(load_suite(BENCHMARK).scenario("A1"), 1, config("scripted-oracle"), 2.5)
+    substitute = {"kind": "substitute", "tag": "reactor_level"}
+
+    async def schemas(task):
+        async with Client(build_server(task)) as client:
+            tools = {t.name: json.dumps(t.input_schema) for t in (await client.list_tools()).tools}
+            return tools, client.instructions
+
+    (wide_tools, wide_text), (narrow_tools, narrow_text) = asyncio.run(schemas(wide)), asyncio.run(schemas(narrow))
+    for name in ("what_if", "propose"):
+        assert '"substitute"' in wide_tools[name] and '"restore"' in wide_tools[name]
+        assert '"substitute"' not in narrow_tools[name] and '"setpoint"' in narrow_tools[name]
+    assert wide_text == part_a_for(ActionSet.INSTRUMENTS) and narrow_text == part_a()
+    assert "substitute" in wide.describe() and "substitute" not in narrow.describe()
+    answer = wide.what_if(substitute)
+    assert answer.error is None and answer.outcome is not None
+    assert narrow.what_if(substitute).error == "not_in_interface"
