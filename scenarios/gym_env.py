@@ -30,7 +30,11 @@ clipped to the validated range, so every sampled move passes the range and move-
 checks (cooldown, budget and the shadow may still reject it); ``component``
 ``Discrete(2)`` over ``COMPONENTS``; ``procedure`` ``Discrete(4)`` over ``PROCEDURES``;
 ``diagnosis`` ``Discrete(12)`` over ``DIAGNOSES`` (``asm.interface.Diagnosis`` order).
-Fields the chosen kind does not use are ignored. A rejected proposal is followed, as for
+In a suite whose interface has the instrument actions, ``kind`` is ``Discrete(7)``
+(``KINDS`` then ``INSTRUMENT_KINDS``: substitute, restore), a ``transmitter`` field
+``Discrete(14)`` over ``TRANSMITTERS`` (the loop transmitters) names their tag, and the
+observation gains ``substituted`` (``MultiBinary(14)``, the same order: the transmitters
+whose loops read the estimate). Fields the chosen kind does not use are ignored. A rejected proposal is followed, as for
 every supervisor, by a revision request, which the environment answers by holding (same
 diagnosis), so the step counts as holding; the reasons are in ``info["rejected"]``.
 
@@ -67,7 +71,8 @@ from estimation.whatif import HARD_MARGINS
 from tep_casadi import tags
 from tep_casadi.files import atomic_write
 from tep_casadi.plant import Trip
-from tep_casadi.regulatory.actions import Action, ActivateAction, Procedure
+from tep_casadi.regulatory.actions import INSTRUMENT_ACTIONS, Action, ActionSet, ActivateAction, Procedure
+from tep_casadi.regulatory.loops import SUBSTITUTABLE
 
 from scenarios.campaign import BENCHMARK
 from scenarios.configs import config as config_named
@@ -79,6 +84,8 @@ from scenarios.model import MAX_HORIZON_H, MAX_SEED, CampaignError, Scenario, Su
 ENV_ID = "tep_asm/Supervisory-v0"
 
 KINDS = ("none", "setpoint", "activate", "procedure", "shutdown")
+INSTRUMENT_KINDS = ("substitute", "restore")  # appended to KINDS in the interface with the instrument actions
+TRANSMITTERS = SUBSTITUTABLE  # the ``transmitter`` field's order
 SETPOINT_NAMES = tags.SETPOINTS.names
 COMPONENTS = typing.get_args(ActivateAction.model_fields["component"].annotation)  # the action's own order
 PROCEDURES = tuple(p.value for p in Procedure)
@@ -91,6 +98,10 @@ TRIP_REASONS = tuple(t.reason or "none" for t in Trip)  # index 0: no trip predi
 _UNION_KINDS = {typing.get_args(a.model_fields["kind"].annotation)[0] for a in typing.get_args(typing.get_args(Action)[0])}
 if set(KINDS) != _UNION_KINDS:  # the action union changed: this table must follow it
     raise ImportError(f"gym_env.KINDS {KINDS} is not the action union's kinds {sorted(_UNION_KINDS)}")
+_INSTRUMENT_UNION = {typing.get_args(a.model_fields["kind"].annotation)[0] for a in INSTRUMENT_ACTIONS}
+if set(INSTRUMENT_KINDS) != _INSTRUMENT_UNION:
+    raise ImportError(f"gym_env.INSTRUMENT_KINDS {INSTRUMENT_KINDS} is not the instrument actions' kinds "
+                      f"{sorted(_INSTRUMENT_UNION)}")
 
 # unit -> name suffix; an unmapped unit fails at import, so a new tag cannot slip in unnamed
 UNIT_SUFFIX = {"kPa gauge": "kpa", "%": "pct", "degC": "degc", "mol%": "mol_pct", "m3/h": "m3_h", "m3": "m3",
@@ -197,29 +208,46 @@ FLAG_FIELDS = (
     FlagField("plan_revert_recommended", ("revert",)),
     FlagField("flat_lined", tags.CONTINUOUS),
 )
-_FLAGS = {g.name: g for g in FLAG_FIELDS}
+# the interface with the instrument actions adds one flag: the transmitters out of service
+SUBSTITUTED = FlagField("substituted", TRANSMITTERS)
+_FLAGS = {g.name: g for g in FLAG_FIELDS + (SUBSTITUTED,)}
 
 
-def observation_space() -> spaces.Dict:
-    """The observation's space: each float field, its ``_present`` companion, each flag."""
+def _flag_fields(action_set: ActionSet) -> tuple[FlagField, ...]:
+    return FLAG_FIELDS + ((SUBSTITUTED,) if ActionSet(action_set) is ActionSet.INSTRUMENTS else ())
+
+
+def observation_space(action_set: ActionSet = ActionSet.BASE) -> spaces.Dict:
+    """The observation's space: each float field, its ``_present`` companion, each flag
+    (with the instrument actions, also ``substituted``)."""
     d: dict[str, spaces.Space] = {}
     for f in BOX_FIELDS:
         d[f.name] = spaces.Box(np.float32(f.low), np.float32(f.high), (f.size,), np.float32)
         d[f"{f.name}_present"] = spaces.MultiBinary(f.size)
-    for g in FLAG_FIELDS:
+    for g in _flag_fields(action_set):
         d[g.name] = g.space()
     return spaces.Dict(d)
 
 
-def action_space() -> spaces.Dict:
-    return spaces.Dict({
-        "kind": spaces.Discrete(len(KINDS)),
+def kinds(action_set: ActionSet = ActionSet.BASE) -> tuple[str, ...]:
+    """The ``kind`` field's order for an interface."""
+    return KINDS + (INSTRUMENT_KINDS if ActionSet(action_set) is ActionSet.INSTRUMENTS else ())
+
+
+def action_space(action_set: ActionSet = ActionSet.BASE) -> spaces.Dict:
+    """The agent's action space; with the instrument actions, ``kind`` gains substitute
+    and restore and a ``transmitter`` field (``TRANSMITTERS`` order) names their tag."""
+    d = {
+        "kind": spaces.Discrete(len(kinds(action_set))),
         "setpoint": spaces.Discrete(len(SETPOINT_NAMES)),
         "move_fraction": spaces.Box(-1.0, 1.0, (len(SETPOINT_NAMES),), np.float32),
         "component": spaces.Discrete(len(COMPONENTS)),
         "procedure": spaces.Discrete(len(PROCEDURES)),
         "diagnosis": spaces.Discrete(len(DIAGNOSES)),
-    })
+    }
+    if ActionSet(action_set) is ActionSet.INSTRUMENTS:
+        d["transmitter"] = spaces.Discrete(len(TRANSMITTERS))
+    return spaces.Dict(d)
 
 
 def _number(v: object) -> float | None:
@@ -232,12 +260,12 @@ def _number(v: object) -> float | None:
 class _Filler:
     """Writes document values into fresh observation arrays, with their presence bits."""
 
-    def __init__(self) -> None:
+    def __init__(self, action_set: ActionSet = ActionSet.BASE) -> None:
         self.obs: dict[str, np.ndarray | np.int64] = {}
         for f in BOX_FIELDS:
             self.obs[f.name] = np.zeros(f.size, np.float64)
             self.obs[f"{f.name}_present"] = np.zeros(f.size, np.int8)
-        for g in FLAG_FIELDS:
+        for g in _flag_fields(action_set):
             self.obs[g.name] = np.int64(0) if g.n else np.zeros(len(g.labels), np.int8)
 
     def put(self, name: str, value: object, index: int = 0) -> None:
@@ -262,9 +290,12 @@ class _Filler:
         return self.obs
 
 
-def observation(doc: Mapping) -> dict[str, np.ndarray | np.int64]:
+def observation(doc: Mapping, action_set: ActionSet = ActionSet.BASE) -> dict[str, np.ndarray | np.int64]:
     """The observation of one summary document (``Summary.document``): fresh arrays."""
-    o = _Filler()
+    o = _Filler(action_set)
+    if ActionSet(action_set) is ActionSet.INSTRUMENTS:
+        for n in (doc.get("controller") or {}).get("substituted", []):
+            o.flag("substituted", n)
     present = {Tier.ALARMS_AND_MARGINS: True, Tier.OPERATING_TARGET: "operating_target" in doc,
                Tier.CONTROLLER: "controller" in doc, Tier.ACTIONS_AND_PROJECTION: "recent_actions" in doc,
                Tier.RESIDUALS: "residuals_over_2_sigma" in doc, Tier.TRENDS: "trends_per_h" in doc,
@@ -360,11 +391,13 @@ def outside(action: object, space: spaces.Dict) -> str | None:
     return None
 
 
-def proposal(action: Mapping, setpoints: Mapping[str, float]) -> str:
+def proposal(action: Mapping, setpoints: Mapping[str, float], action_set: ActionSet = ActionSet.BASE) -> str:
     """The proposal JSON of an action in the space, the move taken from the commanded
     set-points ``setpoints`` (name -> value in its unit) and clipped to the validated range."""
-    kind = KINDS[int(action["kind"])]
+    kind = kinds(action_set)[int(action["kind"])]
     body: dict[str, object] = {"kind": kind}
+    if kind in INSTRUMENT_KINDS:
+        body["tag"] = TRANSMITTERS[int(action["transmitter"])]
     if kind == "setpoint":
         name = SETPOINT_NAMES[int(action["setpoint"])]
         t = tags.SETPOINTS[name]
@@ -536,8 +569,9 @@ class SupervisoryEnv(gymnasium.Env):
                              "RewardWeights(margin=1.0)), not a " + type(reward_weights).__name__)
         self.weights = reward_weights
         self.policy = InvocationPolicy()
-        self.observation_space = observation_space()
-        self.action_space = action_space()
+        self.action_set = self.suite.scenarios[0].interface  # one interface for a whole suite (Suite checks it)
+        self.observation_space = observation_space(self.action_set)
+        self.action_space = action_space(self.action_set)
         self.render_mode = None
         self._np_random, self._np_random_seed = seeding.np_random(self._first_seed)
         self._session: EpisodeSession | None = None
@@ -588,7 +622,7 @@ class SupervisoryEnv(gymnasium.Env):
                                    f"({result.estimator_failure})")
             raise RuntimeError(f"the episode ended at {result.hours_simulated:g} h before its first supervisor call: "
                                "nothing to supervise (a longer horizon_h?)")
-        self._last_obs = observation(self._session.request.summary.document)
+        self._last_obs = observation(self._session.request.summary.document, self.action_set)
         return self._copy(self._last_obs), {"time_h": float(self._session.request.time_h), "seed": noise}
 
     @staticmethod
@@ -604,7 +638,7 @@ class SupervisoryEnv(gymnasium.Env):
             raise RuntimeError("no episode is running: call reset()")
         request = session.request
         setpoints = dict(zip(tags.SETPOINTS.names, session.sim.setpoints.tolist(), strict=True))
-        text = proposal(action, setpoints)
+        text = proposal(action, setpoints, self.action_set)
         entry = session.answer(Reply(text))
         accepted = bool(entry.get("accepted", False))
         reasons = [dict(r) for r in entry.get("reasons", [])]
@@ -616,7 +650,7 @@ class SupervisoryEnv(gymnasium.Env):
         info = {"accepted": accepted, "reasons": reasons, "rejected": [] if accepted else [dict(r) for r in reasons],
                 "held_after_rejection": held}
         if session.request is not None:
-            obs = observation(session.request.summary.document)
+            obs = observation(session.request.summary.document, self.action_set)
             self._last_obs = obs
             info["time_h"] = float(session.request.time_h)
             return self._copy(obs), step_reward(obs, self.weights), False, False, info

@@ -290,3 +290,39 @@ def test_a_trip_ends_the_episode_terminated_below_every_step_reward():
     assert rewards[-1] == -env.unwrapped.weights.trip_or_shutdown < low
     assert all(low <= r <= high for r in rewards[:-1])
     assert env.unwrapped.result().scenario == "S1"  # the researcher's record names it; info does not
+
+
+def _instrument_suite(tmp_path) -> Path:
+    """One scenario of a frozen loop transmitter in the interface with the instrument actions."""
+    path = tmp_path / "instruments.json"
+    path.write_text(json.dumps({"name": "instruments", "horizon_h": 6.0, "seeds": [1], "scenarios": [{
+        "id": "M1", "class": "M", "description": "level transmitter frozen", "diagnosis": ["sensor_fault"],
+        "faults": [{"kind": "sensor_freeze", "tag": "reactor_level", "onset_h": 1.0}], "endpoint": "in_constraint",
+        "interface": "instruments"}]}))
+    return path
+
+
+def test_the_instrument_interface_passes_the_checker_and_a_substitution_shows_in_the_observation(tmp_path):
+    """With the instrument actions the action space gains substitute and restore and the
+    transmitter they name, the observation the substituted flags; the checker passes, a
+    substitution accepted shows in the next observation, and a first-suite space is as it was."""
+    suite = _instrument_suite(tmp_path)
+    env = make(suite=suite, scenario="M1", config="scripted-oracle", horizon_h=6.0).unwrapped
+    gc.collect()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env)
+    assert not [str(w.message) for w in caught if not issubclass(w.category, ResourceWarning)]
+    assert env.action_space["kind"].n == len(gym_env.KINDS) + 2
+    assert env.action_space["transmitter"].n == len(gym_env.TRANSMITTERS) == 14
+    assert "transmitter" not in gym_env.action_space().spaces and "substituted" not in gym_env.observation_space().spaces
+    obs, _ = env.reset(seed=1)
+    assert not obs["substituted"].any()
+    act = dict(hold("sensor_fault"), kind=gym_env.kinds(env.action_set).index("substitute"),
+               transmitter=gym_env.TRANSMITTERS.index("reactor_level"))
+    obs, _, terminated, truncated, info = env.step(act)
+    assert info["accepted"], info["reasons"]
+    assert not (terminated or truncated)
+    assert obs["substituted"].tolist() == [int(t == "reactor_level") for t in gym_env.TRANSMITTERS]
+    assert env.observation_space.contains(obs)
+    env.close()
