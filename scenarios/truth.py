@@ -33,7 +33,7 @@ from estimation.whatif import Outcome, ShadowPath, batched_paths, path_outcomes
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.faults import HeldFaults
-from tep_casadi.regulatory.actions import Action, ShutdownAction, apply, later_steps
+from tep_casadi.regulatory.actions import INSTRUMENT_ACTIONS, Action, ShutdownAction, apply, later_steps
 from tep_casadi.regulatory.closed_loop import SCAN_H, STEPS_PER_SCAN, ClosedLoopSimulator, ScanEnd, ScanRecord
 from tep_casadi.regulatory.controller import Configuration
 from tep_casadi.regulatory.setpoints import SetpointChange
@@ -208,6 +208,9 @@ class TruePlant:
         value on the way (each copy on its own otherwise)."""
         if any(isinstance(a, ShutdownAction) for a in actions):
             raise ValueError("a shutdown has no true path to compare: it ends the episode")
+        if any(isinstance(a, INSTRUMENT_ACTIONS) for a in actions):
+            raise ValueError("a substitution's true path has the operator's estimator in the loop, which these "
+                             "copies of the plant do not run")
         horizon_h = min(horizon_h, self.horizon_h - inst.time_h)
         due = due_changes(self.scenario, inst.time_h, commitments)
         sim = self._resumed(inst.end, inst.setpoints, inst.held)

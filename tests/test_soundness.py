@@ -210,3 +210,19 @@ def test_a_start_the_study_has_not_is_one_line(starts, named, tmp_path):
                         "--starts", starts], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and f"--starts: {named} is not a start" in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
+
+
+def test_a_campaign_with_the_instrument_actions_is_refused_in_one_line(tmp_path):
+    """A substitution's true counterfactual needs the operator's estimator in the loop, which
+    the study's copies of the true plant do not run: such a campaign is refused, not mislabelled."""
+    suite = tmp_path / "instruments.json"
+    suite.write_text(json.dumps({"name": "instruments", "horizon_h": 2.5, "seeds": [1], "scenarios": [{
+        "id": "M1", "class": "M", "description": "level transmitter frozen", "diagnosis": ["sensor_fault"],
+        "faults": [{"kind": "sensor_freeze", "tag": "reactor_level", "onset_h": 1.0}], "endpoint": "in_constraint",
+        "interface": "instruments"}]}))
+    out = tmp_path / "camp"
+    run_campaign("scripted", out, suite, workers=1, unfrozen=True)
+    r = subprocess.run([sys.executable, "-m", "scenarios.cli", "study", "soundness", "--campaign", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "instrument actions" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (out / "soundness").exists()

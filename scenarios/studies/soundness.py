@@ -48,7 +48,7 @@ from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.disturbances import STEP_H
 from tep_casadi.files import atomic_write
-from tep_casadi.regulatory.actions import (Action, ActivateAction, NoAction, Procedure, ProcedureAction,
+from tep_casadi.regulatory.actions import (Action, ActionSet, ActivateAction, NoAction, Procedure, ProcedureAction,
                                            SetpointAction, ShutdownAction)
 
 from scenarios.campaign import BENCHMARK, BENCHMARK_V2, episode_key, worker_pool
@@ -649,6 +649,12 @@ def studied_campaign(campaign_dir: Path) -> Campaign:
     if cfg.model is not None:
         raise CampaignError(f"{camp.config} is a model configuration: re-running it needs its response cache; "
                             "the soundness study re-runs the built-in supervisors only")
+    if any(s.interface is not ActionSet.BASE for s in camp.suite.scenarios):
+        # a substitution's true counterfactual has the operator's estimator in the loop,
+        # scan by scan; the true plant's copies here run the regulatory layer alone, so
+        # such a label would be made up. Refused rather than mislabelled.
+        raise CampaignError(f"{campaign_dir}: suite {camp.suite.name} has the instrument actions, whose true "
+                            "counterfactual this study does not compute (the estimator in the loop)")
     return camp
 
 
