@@ -53,6 +53,10 @@ class Request:
     # the what-if for many actions in one batched call (a model-based supervisor's search);
     # the same shadow as ``what_if``, never consulted by the validator
     what_if_many: Callable[[Sequence[Action | None]], list[Outcome]] | None = None
+    # the transmitters the shadow holds faulty (its start's held sensor faults: the
+    # estimate's isolated ones; the true ones for the oracle's start): the loops whose
+    # substitution the shadow can tell from holding. Empty where it doubts none.
+    doubted: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -69,11 +69,13 @@ def _recently_moved(doc: SummaryDocument, now_h: float) -> set[str]:
     return out
 
 
-def candidates(doc: SummaryDocument, now_h: float, action_set: ActionSet = ActionSet.BASE) -> list[Action]:
+def candidates(doc: SummaryDocument, now_h: float, action_set: ActionSet = ActionSet.BASE,
+               doubted: tuple[str, ...] = ()) -> list[Action]:
     """The admissible actions other than holding, in a fixed order. In the interface with
     the instrument actions, also the substitution of each loop transmitter the summary's
-    instrument health holds faulty (a sound one's substitution changes nothing the shadow
-    can see: its loop reads the same value) and the restoration of each substituted one."""
+    instrument health or the shadow (``doubted``, ``Request.doubted``) holds faulty (a
+    sound one's substitution changes nothing the shadow can see: its loop reads the same
+    value) and the restoration of each substituted one."""
     sp = _setpoints(doc)
     moved = _recently_moved(doc, now_h)
     on = set(doc.get("controller", {}).get("protections_on", []))
@@ -94,7 +96,7 @@ def candidates(doc: SummaryDocument, now_h: float, action_set: ActionSet = Actio
         out += [ProcedureAction(kind="procedure", procedure=p) for p in Procedure]
     if action_set is ActionSet.INSTRUMENTS:
         out_of_service = doc.get("controller", {}).get("substituted", {})
-        for name in dict.fromkeys(h["tag"] for h in doc.get("instrument_health", [])):
+        for name in dict.fromkeys([*(h["tag"] for h in doc.get("instrument_health", [])), *doubted]):
             if name in SUBSTITUTABLE and name not in out_of_service:
                 out.append(SubstituteAction(kind="substitute", tag=name))
         out += [RestoreAction(kind="restore", tag=name) for name in sorted(out_of_service)]
@@ -140,7 +142,7 @@ class SearchSupervisor:
         if self._order_m3h is None:
             self._order_m3h = float(doc.get("operating_target", {}).get("production_rate_m3_h", {}).get(
                 "commanded", sp["production_rate"]))
-        acts: list[Action | None] = [None, *candidates(doc, request.time_h, self.action_set)]
+        acts: list[Action | None] = [None, *candidates(doc, request.time_h, self.action_set, request.doubted)]
         many = request.what_if_many or (lambda xs: [request.what_if(x) for x in xs])
         outcomes = many(acts)
         scored = sorted((Scored(a if a is not None else NoAction(kind="none"), o,

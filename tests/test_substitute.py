@@ -317,6 +317,38 @@ def test_the_search_rolls_out_the_substitution_of_each_loop_transmitter_held_fau
     assert extended[:len(base)] == base and not any(isinstance(a, (SubstituteAction, RestoreAction)) for a in base)
     assert extended[len(base):] == [SubstituteAction(kind="substitute", tag="reactor_level"),
                                     RestoreAction(kind="restore", tag="stripper_level")]
+    # the shadow's own doubts add theirs: each loop transmitter once, none out of service twice
+    shadow = candidates(doc, 5.0, ActionSet.INSTRUMENTS, ("separator_level", "reactor_level", "stripper_level"))
+    assert shadow[len(base):] == [SubstituteAction(kind="substitute", tag="reactor_level"),
+                                  SubstituteAction(kind="substitute", tag="separator_level"),
+                                  RestoreAction(kind="restore", tag="stripper_level")]
+
+
+def test_the_request_names_the_transmitters_the_shadow_holds_faulty():
+    """``Request.doubted``: the oracle's start holds the true faults, so after the freeze its
+    shadow doubts the frozen transmitter, and before it none; the summary shows nothing of it."""
+    from asm.invocation import InvocationPolicy
+    from asm.loop import run_loop
+    from asm.protocol import Reply
+    from asm.validator import ValidatorSettings
+    from scenarios.episode import TrueStart
+    from tep_casadi.faults import Fault, FaultKind, FaultSchedule
+    from tep_casadi.regulatory.controller import Configuration
+
+    seen = []
+
+    class Recording:
+        def propose(self, request):
+            seen.append((request.time_h, request.doubted, request.summary.text))
+            return Reply(json.dumps({"diagnosis": "none", "action": {"kind": "none"}}))
+
+    sim = ClosedLoopSimulator(horizon_h=5.0, configuration=Configuration(True, True), noise_seed=3.0,
+                              faults=FaultSchedule((Fault(FaultKind.SENSOR_FREEZE, "reactor_level", 3.0, None, 0.0),)))
+    run_loop(sim, (), Recording(), ValidatorSettings(), InvocationPolicy(), TrueStart(sim), 500)
+    before = [d for t, d, _ in seen if t < 3.0]
+    after = [d for t, d, _ in seen if t >= 3.1]
+    assert before and after and set(before) == {()} and set(after) == {("reactor_level",)}
+    assert all("frozen" not in text and "sensor_freeze" not in text for _, _, text in seen)
 
 
 def test_the_prompt_of_the_instrument_actions_extends_the_frozen_suites_prompt():
