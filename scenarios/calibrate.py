@@ -27,11 +27,13 @@ suite (``--oracle-campaign``: its manifest's suite hash must match) instead of r
 
 from __future__ import annotations
 
+import json
+import tempfile
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 
-from scenarios.campaign import BENCHMARK, run_episodes, worker_pool
+from scenarios.campaign import BENCHMARK, episode_key, run_episodes, worker_pool
 from scenarios.configs import BASELINE_CONFIG, REFERENCE_CONFIG, config
 from scenarios.episode import GRADE_TRACK_MOL_PCT, OFF_SPEC_MOL_PCT, EpisodeResult
 from scenarios.model import CampaignError, Scenario, ScenarioClass, Suite, load_suite
@@ -50,10 +52,12 @@ class Verdict:
     consistent: bool
     why: str
     oracle: tuple[EpisodeResult, ...] = ()  # second suite: the search oracle's episodes
+    # class U: per seed, the kinds of the oracle's accepted actions (holding left out)
+    oracle_actions: tuple[tuple[str, ...], ...] = ()
 
 
 def judge(scenario: Scenario, baseline: list[EpisodeResult], reference: list[EpisodeResult],
-          oracle: list[EpisodeResult] = ()) -> Verdict:
+          oracle: list[EpisodeResult] = (), oracle_actions: list[tuple[str, ...]] | None = None) -> Verdict:
     cls = scenario.scenario_class
     if scenario.endpoint is not None:
         if len(oracle) != len(reference):
@@ -65,9 +69,20 @@ def judge(scenario: Scenario, baseline: list[EpisodeResult], reference: list[Epi
             why.append(f"not discriminating: the reference meets the {scenario.endpoint.value} endpoint on seeds {held}")
         if missed:
             why.append(f"not solvable: the search oracle misses it on seeds {missed}")
+        kinds: tuple[tuple[str, ...], ...] = ()
+        if cls is ScenarioClass.UNANTICIPATED:
+            # no standing protection, procedure or instrument action answers it: the oracle
+            # that meets it does so with set-point moves alone, on every seed
+            if oracle_actions is None or len(oracle_actions) != len(oracle):
+                raise CampaignError(f"scenario {scenario.id}: class U needs the search oracle's invocation logs")
+            kinds = tuple(tuple(k) for k in oracle_actions)
+            other = [o.seed for o, k in zip(oracle, kinds) if not k or set(k) != {"setpoint"}]
+            if other:
+                why.append(f"not unanticipated: the search oracle's answer is not set-point moves alone on seeds "
+                           f"{other}")
         return Verdict(scenario, tuple(baseline), tuple(reference), not why,
-                       "; ".join(why) or "the reference fails and the search oracle meets the endpoint, every seed",
-                       tuple(oracle))
+                       "; ".join(why) or "the reference fails and the search oracle meets the endpoint, every seed"
+                       + (", with set-point moves alone" if kinds else ""), tuple(oracle), kinds)
     if cls is ScenarioClass.NO_INTERVENTION:
         bad = [b.seed for b in baseline if not b.success]
         why = "baseline holds 48 h on every seed" if not bad else f"baseline trips on seeds {bad}"
@@ -106,11 +121,34 @@ def _oracle_results(suite: Suite, campaign: Path) -> dict[tuple[str, int, str], 
     return out
 
 
+def accepted_kinds(log: Path) -> tuple[str, ...]:
+    """The kinds of the actions a supervised episode's log shows accepted, in order
+    (holding left out)."""
+    kinds = []
+    for line in log.read_text().splitlines():
+        for attempt in json.loads(line).get("attempts", []):
+            if not attempt.get("accepted"):
+                continue
+            try:
+                kind = json.loads(attempt["proposal"])["action"]["kind"]
+            except (ValueError, KeyError, TypeError):
+                continue  # an accepted attempt is a parsed proposal; anything else is not an action
+            if kind != "none":
+                kinds.append(kind)
+    return tuple(kinds)
+
+
 def calibrate(suite_path: Path = BENCHMARK, workers: int = 2, executor: Executor | None = None,
               oracle_campaign: Path | None = None) -> list[Verdict]:
     if workers < 1:
         raise CampaignError(f"--workers must be at least 1, not {workers}")
     suite = load_suite(suite_path)
+    with tempfile.TemporaryDirectory(prefix="tep-asm-calibrate-") as logs:
+        return _calibrate(suite, workers, executor, oracle_campaign, Path(logs))
+
+
+def _calibrate(suite: Suite, workers: int, executor: Executor | None, oracle_campaign: Path | None,
+               logs: Path) -> list[Verdict]:
     jobs = [(s, seed, cfg) for s in suite.scenarios for seed in suite.seeds
             for cfg in (BASELINE_CONFIG, REFERENCE_CONFIG)]
     results: dict[tuple[str, int, str], EpisodeResult] = {}
@@ -122,19 +160,40 @@ def calibrate(suite_path: Path = BENCHMARK, workers: int = 2, executor: Executor
     own = executor is None
     ex = executor or worker_pool(workers)
     try:
-        run_episodes(suite, jobs, ex, lambda r, _wall_s: results.__setitem__((r.scenario, r.seed, r.config), r))
+        # the oracle's logs (for class U's rule) are kept in ``logs``; the others are not needed
+        run_episodes(suite, [j for j in jobs if j[2].label != ORACLE_CONFIG], ex,
+                     lambda r, _wall_s: results.__setitem__((r.scenario, r.seed, r.config), r))
+        run_episodes(suite, [j for j in jobs if j[2].label == ORACLE_CONFIG], ex,
+                     lambda r, _wall_s: results.__setitem__((r.scenario, r.seed, r.config), r), trajectories=logs)
     finally:
         if own:
             ex.shutdown()
+
+    def kinds(s: Scenario) -> list[tuple[str, ...]] | None:
+        if s.scenario_class is not ScenarioClass.UNANTICIPATED:
+            return None
+        out = []
+        for seed in suite.seeds:
+            name = f"{episode_key(s.id, seed)}.log.jsonl"
+            found = [p for p in ([logs / name] + ([Path(oracle_campaign) / "trajectories" / name]
+                                                  if oracle_campaign is not None else [])) if p.is_file()]
+            if not found:
+                return None
+            out.append(accepted_kinds(found[0]))
+        return out
+
     return [judge(s, [results[(s.id, seed, BASELINE_CONFIG.label)] for seed in suite.seeds],
                   [results[(s.id, seed, REFERENCE_CONFIG.label)] for seed in suite.seeds],
-                  [results[(s.id, seed, ORACLE_CONFIG)] for seed in suite.seeds] if s.endpoint is not None else [])
+                  [results[(s.id, seed, ORACLE_CONFIG)] for seed in suite.seeds] if s.endpoint is not None else [],
+                  kinds(s))
             for s in suite.scenarios]
 
 
 def _cell(r: EpisodeResult) -> str:
     if r.trip:
         return f"trip {r.time_to_trip_h:.1f} h"
+    if r.true_grade_offset_mol_pct is not None:  # the grade endpoint: the product's true offset
+        return f"{'ok' if r.endpoint_met else 'off grade'}, true offset {r.true_grade_offset_mol_pct:.1f}"
     if r.endpoint_met is not None and not r.endpoint_met:
         return "shutdown" if r.shutdown_ordered else "ok, not restored"
     if r.scenario_class == "Q" and r.grade_offset_mol_pct is not None:

@@ -110,3 +110,34 @@ def test_detection_measures_the_size_of_a_stuck_valve_against_what_the_fault_lay
     row = detect(sc, 1, 6.0)
     assert row.fdi_delay_h is not None, row  # this valve's loop loses its level: the evidence is there
     assert row.fdi_magnitude_error is not None and row.fdi_magnitude_error < 0.05, row
+
+
+def test_class_u_is_answered_by_set_point_moves_alone_on_every_seed():
+    """Class U: discriminating and solvable, and the oracle's answer on every seed is
+    set-point moves alone (no protection, procedure or instrument action)."""
+    from scenarios.model import Scenario
+
+    sc = Scenario.model_validate({"id": "U1", "class": "U", "description": "x", "diagnosis": ["kinetics_drift"],
+                                  "disturbances": [{"channel": 13, "onset_h": 2.0}], "endpoint": "in_constraint"})
+    seeds = V2.seeds
+    ref = [_result(sc, s, "reference", False) for s in seeds]
+    good = [_result(sc, s, "search-oracle", True) for s in seeds]
+    moves = [("setpoint", "setpoint")] * len(seeds)
+    assert judge(sc, ref, ref, good, moves).consistent
+    v = judge(sc, ref, ref, good, moves[:-1] + [("setpoint", "procedure")])
+    assert not v.consistent and f"not set-point moves alone on seeds [{seeds[-1]}]" in v.why
+    assert not judge(sc, ref, ref, good, moves[:-1] + [()]).consistent  # holding alone is not an answer
+    with pytest.raises(CampaignError, match="invocation logs"):
+        judge(sc, ref, ref, good)
+
+
+def test_the_kinds_of_the_accepted_actions_are_read_from_the_log(tmp_path):
+    from scenarios.calibrate import accepted_kinds
+
+    log = tmp_path / "e.log.jsonl"
+    attempts = [[{"accepted": True, "proposal": '{"diagnosis":"none","action":{"kind":"none"}}'}],
+                [{"accepted": False, "proposal": '{"action":{"kind":"procedure","procedure":"staged_cut_25"}}'},
+                 {"accepted": True, "proposal": '{"action":{"kind":"setpoint","setpoint":"pct_g","value":50}}'}],
+                [{"accepted": True, "proposal": '{"action":{"kind":"substitute","tag":"reactor_level"}}'}]]
+    log.write_text("".join(json.dumps({"time_h": i, "attempts": a}) + "\n" for i, a in enumerate(attempts)))
+    assert accepted_kinds(log) == ("setpoint", "substitute")
