@@ -192,3 +192,43 @@ def table_row_markdown(summaries: list[CampaignSummary]) -> str:
                      f"{dash(s.diagnosis_accuracy_any_invocation)} | {dash(s.actions_per_episode, '{:.2f}')} | "
                      f"{dash(s.model_cost_usd_per_episode, '{:.2f}')} |")
     return "\n".join(lines) + "\n"
+
+
+class TagOutcome(_Frozen):
+    """One faulted tag's row of a suite's outcome table: the scenarios that fault it and,
+    per configuration, its episodes that met their endpoint out of those run."""
+
+    tag: str
+    scenarios: tuple[str, ...]
+    met: dict[str, tuple[int, int]]  # configuration -> (met, episodes)
+
+
+PROCESS_ONLY = "(process disturbances only)"  # the row of scenarios with no I/O fault
+
+
+def outcome_by_tag(suite: Suite, campaigns: dict[str, list[EpisodeResult]]) -> list[TagOutcome]:
+    """Where each configuration fails, by faulted tag: a scenario that faults two tags
+    counts in both rows, so a rung that handles one transmitter well and another badly
+    shows it. Rows follow the first appearance of each tag in the suite."""
+    from scenarios.compare import met  # the binary endpoint, one definition
+
+    tags_of = {s.id: tuple(dict.fromkeys(f.tag for f in s.faults)) or (PROCESS_ONLY,) for s in suite.scenarios}
+    order = list(dict.fromkeys(t for s in suite.scenarios for t in tags_of[s.id]))
+    rows = []
+    for tag in order:
+        ids = tuple(s.id for s in suite.scenarios if tag in tags_of[s.id])
+        counts = {}
+        for name, episodes in campaigns.items():
+            mine = [e for e in episodes if e.scenario in ids]
+            counts[name] = (sum(met(e) for e in mine), len(mine))
+        rows.append(TagOutcome(tag=tag, scenarios=ids, met=counts))
+    return rows
+
+
+def outcome_by_tag_markdown(rows: list[TagOutcome]) -> str:
+    names = list(rows[0].met) if rows else []
+    lines = ["| faulted tag | scenarios | " + " | ".join(names) + " |", "| --- | --- |" + " --- |" * len(names)]
+    for r in rows:
+        lines.append(f"| {r.tag} | {', '.join(r.scenarios)} | "
+                     + " | ".join(f"{m}/{n}" if n else "--" for m, n in (r.met[c] for c in names)) + " |")
+    return "\n".join(lines) + "\n"
