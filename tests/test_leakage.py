@@ -18,24 +18,29 @@ from asm.protocol import Reply, Request
 from asm.scripted import ScriptedSupervisor
 from asm.search import SearchSupervisor
 from scenarios.campaign import BENCHMARK_V2
+
+SUITES = [BENCHMARK_V2]  # the frozen suites with I/O faults; a later one joins once it is frozen
 from scenarios.configs import config
 from scenarios.episode import run_supervised_episode
 from scenarios.model import ScenarioClass, load_suite
 from tep_casadi.faults import FaultKind
-from tep_casadi.regulatory.actions import ActivateAction, SetpointAction
+from tep_casadi.regulatory.actions import ActionSet, ActivateAction, SetpointAction, SubstituteAction
 
 
 class Recording:
-    """Wraps a supervisor; keeps every document it was shown and every what-if answer."""
+    """Wraps a supervisor; keeps every document it was shown and every what-if answer (in
+    the interface with the instrument actions, a substitution's too)."""
 
-    def __init__(self, inner) -> None:
-        self.inner, self.seen = inner, []
+    def __init__(self, inner, action_set: ActionSet = ActionSet.BASE) -> None:
+        self.inner, self.seen, self.action_set = inner, [], action_set
 
     def propose(self, request: Request) -> Reply:
         self.seen.append(json.dumps(request.summary.document))
         self.seen.append(request.summary.text)
         probe = [None, ActivateAction(kind="activate", component="overrides"),
                  SetpointAction(kind="setpoint", setpoint="reactor_pressure", value=2650.0)]
+        if self.action_set is ActionSet.INSTRUMENTS:
+            probe.append(SubstituteAction(kind="substitute", tag="reactor_level"))
         for a in probe:
             self.seen.append(json.dumps(request.what_if(a).as_dict()))
         if request.what_if_many is not None:
@@ -59,16 +64,18 @@ def _truth(suite) -> list[re.Pattern]:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("path", SUITES, ids=[p.stem for p in SUITES])
 @pytest.mark.parametrize("cfg, make", [("scripted", ScriptedSupervisor), ("search-oracle", SearchSupervisor),
                                        ("scripted-fdi", ScriptedSupervisor), ("search-fdi", SearchSupervisor)])
-def test_nothing_a_supervisor_sees_names_the_scenario_its_fault_or_its_truth(cfg, make):
-    suite = load_suite(BENCHMARK_V2)
-    picks = {}  # one scenario of each second-suite class
+def test_nothing_a_supervisor_sees_names_the_scenario_its_fault_or_its_truth(cfg, make, path):
+    suite = load_suite(path)
+    interface = suite.scenarios[0].interface
+    picks = {}  # one scenario of each class (the third suite's: with the instrument actions)
     for s in suite.scenarios:
         picks.setdefault(s.scenario_class, s)
     seen = []
     for s in picks.values():
-        rec = Recording(make())
+        rec = Recording(make(action_set=interface), interface)
         run_supervised_episode(s, suite.seeds[0], config(cfg), horizon_h=8.0, supervisor=rec)
         assert rec.seen, f"{s.id}: the supervisor was never invoked"
         seen += rec.seen
@@ -77,9 +84,10 @@ def test_nothing_a_supervisor_sees_names_the_scenario_its_fault_or_its_truth(cfg
     assert not hits, f"the supervisor saw {hits}"
 
 
-def test_part_b_describes_faults_in_general_and_names_no_scenario_or_fault():
+@pytest.mark.parametrize("action_set", list(ActionSet))
+def test_part_b_describes_faults_in_general_and_names_no_scenario_or_fault(action_set):
     suite = load_suite(BENCHMARK_V2)
-    doc = part_b_document()
+    doc = part_b_document(action_set=action_set, instrument_health=True)
     text = part_b_text(doc)
     assert "stick" in doc["instruments"] and "drift" in doc["instruments"] and "freeze" in doc["instruments"]
     hits = [p.pattern for p in _forbidden(suite) if p.search(text)]
