@@ -50,8 +50,10 @@ DATA = Path(__file__).resolve().parent / "data"
 BENCHMARK = DATA / "benchmark.json"
 FROZEN_MANIFEST = DATA / "manifest.json"
 BENCHMARK_V2 = DATA / "benchmark_v2.json"
+BENCHMARK_V3 = DATA / "benchmark_v3.json"
 # each frozen suite's manifest, by the suite's name: the first suite's file is as it always was
-FROZEN_MANIFESTS = {"tep-asm-benchmark-v1": FROZEN_MANIFEST, "tep-asm-benchmark-v2": DATA / "manifest_v2.json"}
+FROZEN_MANIFESTS = {"tep-asm-benchmark-v1": FROZEN_MANIFEST, "tep-asm-benchmark-v2": DATA / "manifest_v2.json",
+                    "tep-asm-benchmark-v3": DATA / "manifest_v3.json"}
 
 
 class FrozenManifest(BaseModel):

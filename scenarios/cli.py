@@ -24,7 +24,7 @@ from tep_casadi.files import DirectoryLock, remove_stale_temporaries
 from tep_casadi.simulator import MAX_RUN_H
 from estimation.whatif import SHADOW_STEP_S
 
-from scenarios.campaign import BENCHMARK, BENCHMARK_V2, check_workers, make_out, run_campaign
+from scenarios.campaign import BENCHMARK, BENCHMARK_V2, BENCHMARK_V3, check_workers, make_out, run_campaign
 
 MAX_WHATIF_H = 48.0  # the longest what-if or validator horizon: an episode
 RECHECK_FLOORS = "25,50,100"  # study validator's floors, kPa
@@ -151,7 +151,7 @@ def _cmd_mcp(args: argparse.Namespace) -> int:
     everything is checked before the server starts, so a refusal is one line on stderr."""
     from scenarios.mcp_server import serve
 
-    paths = [Path(args.suite)] if args.suite else [BENCHMARK, BENCHMARK_V2]
+    paths = [Path(args.suite)] if args.suite else [BENCHMARK, BENCHMARK_V2, BENCHMARK_V3]
     found = None
     for path in paths:
         try:
@@ -531,7 +531,7 @@ def build_parser() -> argparse.ArgumentParser:
     wi.set_defaults(func=_cmd_whatif)
     mcp = sub.add_parser("mcp", help="serve one supervised episode to an MCP client over stdio (the client "
                                      "is the supervisor)")
-    mcp.add_argument("--scenario", required=True, help="a scenario id of the suite (default: v1, then v2)")
+    mcp.add_argument("--scenario", required=True, help="a scenario id of the suite (default: v1, then v2, then v3)")
     mcp.add_argument("--seed", type=int, default=1, help="the episode's noise seed")
     mcp.add_argument("--config", default="scripted",
                      help="the supervised configuration whose regulatory layer, validator and shadow start the "

@@ -17,9 +17,9 @@ from asm.prompt import part_b_document, part_b_text
 from asm.protocol import Reply, Request
 from asm.scripted import ScriptedSupervisor
 from asm.search import SearchSupervisor
-from scenarios.campaign import BENCHMARK_V2
+from scenarios.campaign import BENCHMARK_V2, BENCHMARK_V3
 
-SUITES = [BENCHMARK_V2]  # the frozen suites with I/O faults; a later one joins once it is frozen
+SUITES = [BENCHMARK_V2, BENCHMARK_V3]  # the frozen suites with I/O faults
 from scenarios.configs import config
 from scenarios.episode import run_supervised_episode
 from scenarios.model import ScenarioClass, load_suite
@@ -84,10 +84,10 @@ def test_nothing_a_supervisor_sees_names_the_scenario_its_fault_or_its_truth(cfg
     assert not hits, f"the supervisor saw {hits}"
 
 
-@pytest.mark.parametrize("action_set", list(ActionSet))
-def test_part_b_describes_faults_in_general_and_names_no_scenario_or_fault(action_set):
-    suite = load_suite(BENCHMARK_V2)
-    doc = part_b_document(action_set=action_set, instrument_health=True)
+@pytest.mark.parametrize("path", SUITES, ids=[p.stem for p in SUITES])
+def test_part_b_describes_faults_in_general_and_names_no_scenario_or_fault(path):
+    suite = load_suite(path)
+    doc = part_b_document(action_set=suite.scenarios[0].interface, instrument_health=True)
     text = part_b_text(doc)
     assert "stick" in doc["instruments"] and "drift" in doc["instruments"] and "freeze" in doc["instruments"]
     hits = [p.pattern for p in _forbidden(suite) if p.search(text)]

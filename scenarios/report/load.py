@@ -26,7 +26,8 @@ from scenarios.model import CampaignError, FaultSpec, Suite, load_suite
 from scenarios.episode import EpisodeResult
 
 LATENCY_H = InvocationPolicy().latency_h  # an accepted action takes effect this long after its invocation
-SCENARIO_SOURCES = (BENCHMARK, DATA / "pilot.json", DATA / "benchmark_v2.json", DATA / "pilot_v2.json")  # committed suites a campaign without its own copy can match
+SCENARIO_SOURCES = (BENCHMARK, DATA / "pilot.json", DATA / "benchmark_v2.json", DATA / "pilot_v2.json",
+                    DATA / "benchmark_v3.json", DATA / "pilot_v3.json")  # committed suites a campaign without its own copy can match
 
 
 @dataclass(frozen=True)
