@@ -8,16 +8,11 @@ from pathlib import Path
 from scenarios.campaign import load_campaign
 from scenarios.configs import REFERENCE_CONFIG
 from scenarios.model import CampaignError
-from scenarios.episode import EpisodeResult
+from scenarios.episode import EpisodeResult, met
 from scenarios.stats import PairedTable, cluster_bootstrap, mcnemar_exact, newcombe_paired
 
 CONTINUOUS = ("operating_cost_usd", "mean_operating_cost_usd_per_h", "peak_reactor_pressure_kpa",
               "off_spec_product_kmol", "hours_simulated")
-
-
-def met(e: EpisodeResult) -> bool:
-    """The binary endpoint: a second-suite scenario's own (restoration included), else in constraint."""
-    return e.success if e.endpoint_met is None else e.endpoint_met
 
 
 def _binary(pairs: list[tuple[EpisodeResult, EpisodeResult]]) -> dict:

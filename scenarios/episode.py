@@ -134,6 +134,12 @@ class EpisodeResult(BaseModel):
         return self.model_dump_json(by_alias=True)
 
 
+def met(e: EpisodeResult) -> bool:
+    """The binary endpoint: a scenario's own where it has one (restoration and grade
+    included), else in constraint."""
+    return e.success if e.endpoint_met is None else e.endpoint_met
+
+
 def _true(rec: ScanRecord, name: str) -> np.ndarray:
     return rec.true[:, tags.TRUE_OUTPUTS.index(name)]
 

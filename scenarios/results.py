@@ -10,7 +10,7 @@ import json
 
 from pydantic import BaseModel, ConfigDict
 
-from scenarios.episode import EpisodeResult
+from scenarios.episode import EpisodeResult, met
 from scenarios.model import ScenarioClass, Suite
 
 
@@ -210,8 +210,6 @@ def outcome_by_tag(suite: Suite, campaigns: dict[str, list[EpisodeResult]]) -> l
     """Where each configuration fails, by faulted tag: a scenario that faults two tags
     counts in both rows, so a rung that handles one transmitter well and another badly
     shows it. Rows follow the first appearance of each tag in the suite."""
-    from scenarios.compare import met  # the binary endpoint, one definition
-
     tags_of = {s.id: tuple(dict.fromkeys(f.tag for f in s.faults)) or (PROCESS_ONLY,) for s in suite.scenarios}
     order = list(dict.fromkeys(t for s in suite.scenarios for t in tags_of[s.id]))
     rows = []
