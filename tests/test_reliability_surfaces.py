@@ -361,10 +361,12 @@ def test_a_fault_magnitude_of_one_span_is_accepted_and_the_frozen_suites_are_unc
     load_suite(_v2_suite(tmp_path / "s.json", _fault("M2", -RP_SPAN)))
     from scenarios.campaign import load_frozen
 
-    for path in (BENCHMARK, BENCHMARK_V2):
+    from scenarios.campaign import BENCHMARK_V3
+
+    for path in (BENCHMARK, BENCHMARK_V2, BENCHMARK_V3):
         suite = load_suite(path)
         assert suite.sha256() == load_frozen(suite.name).sha256, path
-    assert set(FROZEN_MANIFESTS) == {"tep-asm-benchmark-v1", "tep-asm-benchmark-v2"}
+    assert set(FROZEN_MANIFESTS) == {"tep-asm-benchmark-v1", "tep-asm-benchmark-v2", "tep-asm-benchmark-v3"}
 
 
 # the EKF updates once a 36-s scan (100 an hour); S1's first supervisor call is at 2 h
