@@ -653,9 +653,9 @@ def _proposal(st: _LoopState, sim: ClosedLoopSimulator, call: _Invocation, setti
         "shadow": call.context.as_dict(), "attempts": []}
     reasons: tuple[Reason, ...] = ()
     reply: Reply | None = None
+    held = call.context.faults
+    doubted = tuple(dict.fromkeys(f.tag for f in held.faults if not f.kind.on_valve)) if held else ()
     for _attempt in range(2):
-        held = call.context.faults
-        doubted = tuple(dict.fromkeys(f.tag for f in held.faults if not f.kind.on_valve)) if held else ()
         reply = yield Request(call.summary, call.now_h, call.shadow, reasons, reply, call.batch, doubted)
         record, proposal, ok, reasons = _verdict(st, reply, call, settings)
         entry["attempts"].append(record)

@@ -75,9 +75,6 @@ def action_schema(action_set: ActionSet = ActionSet.BASE) -> dict:
     return _inlined(action_adapter(action_set).json_schema())
 
 
-ACTION_SCHEMA = action_schema()  # the first two suites' interface
-
-
 def _action_argument(action_set: ActionSet):
     # the parameter's type is any JSON value: the interface itself parses it, so a malformed
     # action gets the interface's reasons (as a model's would), never the SDK's type error

@@ -29,13 +29,11 @@ PAIRS = (("reference", "baseline"), ("scripted", "reference"), ("scripted-oracle
          ("search-oracle", "search-fdi"), ("search-fdi", "search-bias"))
 
 
-def main(root: Path) -> None:
-    present = [c for c in LADDER + EXTRA if (root / c / "summary.json").exists()]
-    summaries = [CampaignSummary.model_validate_json((root / c / "summary.json").read_text()) for c in present]
-    print(ladder_markdown(summaries))
+def contrasts(root: Path, pairs, present) -> None:
+    """The paired contrast of each neighbouring pair whose campaigns are both present."""
     print("| A | B | n | A only | B only | delta (A - B) | 95 % CI | exact McNemar p | lost production A - B (m3/episode, 95 % CI) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for a, b in PAIRS:
+    for a, b in pairs:
         if a not in present or b not in present:
             continue
         r = compare(root / a, root / b)
@@ -45,12 +43,24 @@ def main(root: Path) -> None:
         print(f"| {a} | {b} | {r['n']} | {r['b']} | {r['c']} | {r['delta']:+.3f} | [{r['ci95'][0]:+.3f}, "
               f"{r['ci95'][1]:+.3f}] | {r['mcnemar_p']:.3g} | {lost} |")
     print()
+
+
+def provenance(root: Path, present) -> None:
+    """Each campaign's commit and the sha256 of its episodes.jsonl."""
     print("| Configuration | campaign commit | episodes.jsonl sha256 |")
     print("| --- | --- | --- |")
     for c in present:
         commit = json.loads((root / c / "manifest.json").read_text()).get("git_commit") or "-"
         sha = hashlib.sha256((root / c / "episodes.jsonl").read_bytes()).hexdigest()
         print(f"| {c} | `{commit[:12]}` | `{sha[:16]}` |")
+
+
+def main(root: Path) -> None:
+    present = [c for c in LADDER + EXTRA if (root / c / "summary.json").exists()]
+    summaries = [CampaignSummary.model_validate_json((root / c / "summary.json").read_text()) for c in present]
+    print(ladder_markdown(summaries))
+    contrasts(root, PAIRS, present)
+    provenance(root, present)
 
 
 if __name__ == "__main__":
