@@ -111,7 +111,7 @@ def check_frozen(suite: Suite, unfrozen: bool) -> FrozenManifest | None:
     return frozen if digest == frozen.sha256 else None
 
 
-def _git_commit() -> str | None:
+def git_commit() -> str | None:
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
                              capture_output=True, text=True, timeout=10)
@@ -120,7 +120,7 @@ def _git_commit() -> str | None:
         return None
 
 
-def _package_version() -> str:
+def package_version() -> str:
     try:
         return version("tep-asm")
     except PackageNotFoundError:
@@ -272,7 +272,7 @@ def run_campaign(cfg: Config | str, out: Path, suite_path: Path = BENCHMARK, wor
         raise CampaignError(f"--out {out} exists and is not a directory")
     manifest = CampaignManifest(
         suite=suite.name, suite_sha256=suite.sha256(), unfrozen=frozen is None, config=cfg.label,
-        package_version=_package_version(), git_commit=_git_commit(),
+        package_version=package_version(), git_commit=git_commit(),
         created_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"), horizon_h=suite.horizon_h,
         seeds=suite.seeds, class_a_non_inferiority_margin=None if frozen is None else frozen.class_a_non_inferiority_margin,
         **hashes, model=model_record, cache_mode=None if model is None else model.mode,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from scenarios.campaign import load_campaign
+from scenarios.inspect_log import load_campaign_or_log
 from scenarios.configs import REFERENCE_CONFIG
 from scenarios.model import CampaignError
 from scenarios.episode import EpisodeResult, met
@@ -28,8 +28,8 @@ def compare(dir_a: Path, dir_b: Path, replicates: int = 10_000) -> dict:
         raise CampaignError(f"--replicates must be at least 1, not {replicates}")
     if Path(dir_a).resolve() == Path(dir_b).resolve():
         raise CampaignError(f"{dir_a} is compared with itself: name two campaigns")
-    man_a, eps_a = load_campaign(dir_a)
-    man_b, eps_b = load_campaign(dir_b)
+    man_a, eps_a = load_campaign_or_log(dir_a)  # a campaign directory or an inspect log
+    man_b, eps_b = load_campaign_or_log(dir_b)
     if man_a.suite_sha256 != man_b.suite_sha256:
         raise CampaignError(f"campaigns are on different suites: {dir_a} has {man_a.suite_sha256}, "
                             f"{dir_b} has {man_b.suite_sha256}")

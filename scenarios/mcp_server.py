@@ -40,7 +40,7 @@ from asm.protocol import Reply, ShadowStart
 from tep_casadi.files import DirectoryLock, Locked, atomic_write
 from tep_casadi.regulatory.actions import ActionSet, action_adapter
 
-from scenarios.campaign import _package_version as package_version
+from scenarios.campaign import package_version
 from scenarios.campaign import make_out
 from scenarios.configs import Config
 from scenarios.episode import EpisodeResult, EpisodeSession, invocation_log

@@ -5,9 +5,9 @@ imports inside functions included.
     estimation   the operator's model                 imports neither asm nor scenarios
     asm          the decision layer                   does not import scenarios
     scenarios    the benchmark: runs supervisors, the only reader of the true plant's state
-    face         every ``cli`` module, ``scenarios.report`` and ``scenarios.studies``: imported
-                 by nothing below it; a study may use the report's drawing, the report
-                 (which draws what a campaign wrote) never runs a study
+    face         every ``cli`` module, ``scenarios.report``, ``scenarios.studies`` and ``tep_asm``
+                 (the inspect_ai tasks): imported by nothing below it; a study may use the
+                 report's drawing, the report (which draws what a campaign wrote) never runs a study
 
 No import cycle between modules anywhere. A concept two layers need lives in the lower one.
 """
@@ -22,9 +22,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("tep_casadi", "estimation", "asm", "scenarios")
+PACKAGES = ("tep_casadi", "estimation", "asm", "scenarios", "tep_asm")
 FORBIDDEN = {"tep_casadi": {"estimation", "asm", "scenarios"}, "estimation": {"asm", "scenarios"},
-             "asm": {"scenarios"}, "scenarios": set()}
+             "asm": {"scenarios"}, "scenarios": set(), "tep_asm": set()}
 
 
 def _module_name(path: Path, root: Path) -> str:
@@ -77,7 +77,8 @@ def _within(module: str, package: str) -> bool:
 
 
 def is_face(module: str) -> bool:
-    return module.split(".")[-1] == "cli" or _within(module, "scenarios.report") or _within(module, "scenarios.studies")
+    return (module.split(".")[-1] == "cli" or _within(module, "scenarios.report") or _within(module, "scenarios.studies")
+            or _within(module, "tep_asm"))
 
 
 def violations(graph: dict[str, set[str]]) -> list[str]:
@@ -163,6 +164,8 @@ def test_the_reader_catches_what_it_is_meant_to(tmp_path):
     (tmp_path / "scenarios" / "report" / "draw.py").write_text("def f():\n    from scenarios.studies import soundness\n")
     (tmp_path / "scenarios" / "episode.py").write_text("import scenarios.studies.soundness\n")
     (tmp_path / "scenarios" / "b.py").write_text("import scenarios.a\n")
+    (tmp_path / "scenarios" / "campaign.py").write_text("def f():\n    import tep_asm.tasks\n")
+    (tmp_path / "tep_asm" / "tasks.py").write_text("import scenarios.episode\n")
     global ROOT
     saved, ROOT = ROOT, tmp_path
     try:
@@ -175,6 +178,8 @@ def test_the_reader_catches_what_it_is_meant_to(tmp_path):
     assert any(v.startswith("scenarios.report.draw -> scenarios.studies.soundness (the report") for v in found)
     assert any(v.startswith("scenarios.episode -> scenarios.studies.soundness") for v in found)
     assert not any(v.startswith("scenarios.studies.soundness ->") for v in found)  # a study may draw
+    assert any(v.startswith("scenarios.campaign -> tep_asm.tasks") for v in found)  # the inspect tasks are a face
+    assert not any(v.startswith("tep_asm.tasks ->") for v in found)
     assert ["scenarios.a", "scenarios.b"] in cycles(graph)
     assert ["estimation.ekf", "tep_casadi.plant"] in cycles(graph)
 

@@ -28,7 +28,8 @@ from asm.llm.cache import CacheMode, CachingTransport, ResponseStore
 from asm.llm.configs import ModelConfig, Price, prices
 from asm.prompt import SystemPrompt, system_prompt
 from asm.transcript import ModelTurn, ToolUse, Transcript
-from tep_casadi.regulatory.actions import ActionSet, action_adapter
+from estimation.whatif import Outcome
+from tep_casadi.regulatory.actions import Action, ActionSet, action_adapter
 
 REPROMPT = ("Your last message held no decision. Answer now with exactly one JSON object of the form "
             '{"diagnosis": "<tag>", "action": {...}} and nothing else.')
@@ -61,6 +62,25 @@ def _last_object(text: str) -> str | None:
     return found
 
 
+def summary_message(request: Request) -> str:
+    """An invocation's first user message: the summary's text at its time."""
+    return f"Process-state summary at t = {request.time_h:.2f} h:\n{request.summary.text}"
+
+
+def rejection_message(request: Request) -> str:
+    """A revision's user message: the validator's reasons, and the one revision allowed."""
+    return ("The validator rejected your proposal: "
+            + json.dumps([r.as_dict() for r in request.rejected], separators=(",", ":"))
+            + ". You may revise once: answer with one JSON object.")
+
+
+def no_decision_reason(truncated: bool, stop_reason: str) -> str:
+    """Why a final message held no decision, as the transcript's note and the fault say it."""
+    return ("truncated at the output-token limit" if truncated
+            else "refused by the model (stop reason refusal)" if stop_reason == "refusal"
+            else "no decision JSON in the final message")
+
+
 def turn_cost_usd(usage: Usage, price: Price | None) -> float:
     """Cost from the price table: uncached input, cache reads and writes, output (thinking included)."""
     if price is None:
@@ -72,6 +92,50 @@ def turn_cost_usd(usage: Usage, price: Price | None) -> float:
 def action_schema(action_set: ActionSet = ActionSet.BASE) -> dict:
     """The what-if tool's input schema: the interface's action union wrapped as the object's ``action``."""
     return what_if_tool_schema(action_set)
+
+
+@dataclass(frozen=True)
+class CheckedCall:
+    """A model's tool call judged before anything runs: the action to simulate, or the
+    tool result that refuses it; whether it spends the invocation's budget; the note the
+    transcript keeps."""
+
+    action: Action | None
+    refusal: ToolUse | None
+    counts: bool
+    note: str | None = None
+
+
+def check_what_if(name: str, arguments: str, used: int, budget: int, action_set: ActionSet) -> CheckedCall:
+    """The what-if tool's rules, shared by every path a model's call arrives on: an unknown
+    tool and an action outside the interface spend a call; a spent budget and a set-point
+    outside its validated range are refused at no cost (the shadow would refuse them)."""
+    if name != "what_if":
+        return CheckedCall(None, ToolUse(name, arguments, json.dumps({"error": "unknown_tool", "detail":
+                           f"no tool {name!r}; the only tool is what_if"}), True), True, f"unknown tool {name!r}")
+    if used >= budget:
+        return CheckedCall(None, ToolUse(name, arguments, json.dumps({"error": "tool_budget_exhausted",
+                                                                      "detail": TOOL_BUDGET_NOTE}), True),
+                           False, "tool budget exhausted")
+    try:
+        args = json.loads(arguments) if arguments.strip() else {}
+        if isinstance(args, dict) and isinstance(args.get("action"), dict):
+            args = args["action"]  # the tool's schema wraps the action as `action` (providers want an object)
+        action = action_adapter(action_set).validate_python(args)
+    except (ValueError, ValidationError) as exc:
+        detail = exc.errors()[0]["msg"] if isinstance(exc, ValidationError) else str(exc)
+        return CheckedCall(None, ToolUse(name, arguments, json.dumps({"error": "not_in_interface",
+                                                                      "detail": str(detail)[:200]}), True), True)
+    outside = setpoint_outside_range(action)
+    if outside is not None:  # the shadow refuses it outright: answered as the MCP tool answers, at no cost
+        return CheckedCall(None, ToolUse(name, arguments, json.dumps({"error": "out_of_range", "detail": outside}),
+                                         True), False, "what-if outside the validated range")
+    return CheckedCall(action, None, True)
+
+
+def what_if_use(name: str, arguments: str, outcome: Outcome) -> ToolUse:
+    """The tool result of a simulated call: the outcome's JSON, keys sorted."""
+    return ToolUse(name, arguments, json.dumps(outcome.as_dict(), sort_keys=True), False)
 
 
 @dataclass
@@ -114,14 +178,10 @@ class LLMSupervisor:
         turns: list[ModelTurn] = []
         if request.previous is not None and isinstance(request.previous.state, _Conversation):
             conv = request.previous.state
-            feedback = ("The validator rejected your proposal: "
-                        + json.dumps([r.as_dict() for r in request.rejected], separators=(",", ":"))
-                        + ". You may revise once: answer with one JSON object.")
-            conv.messages.append(self.adapter.user(feedback))
+            conv.messages.append(self.adapter.user(rejection_message(request)))
             sent_from = len(conv.messages) - 1
         else:
-            conv = _Conversation(self.adapter.start(f"Process-state summary at t = {request.time_h:.2f} h:\n"
-                                                    f"{request.summary.text}"))
+            conv = _Conversation(self.adapter.start(summary_message(request)))
             sent_from = 0
         reprompted = False
         max_turns = self.config.max_tool_calls + 4
@@ -149,9 +209,7 @@ class LLMSupervisor:
             decision = extract_decision(turn.text)
             if decision is not None:
                 break
-            why = ("truncated at the output-token limit" if turn.truncated
-                   else "refused by the model (stop reason refusal)" if turn.stop_reason == "refusal"
-                   else "no decision JSON in the final message")
+            why = no_decision_reason(turn.truncated, turn.stop_reason)
             if reprompted:
                 fault = Reason("no_decision", "response", f"{why}, after one re-prompt")
                 break
@@ -170,32 +228,14 @@ class LLMSupervisor:
         return tuple(self._tool(call, conv, request, notes) for call in turn.tool_calls)
 
     def _tool(self, call: ToolCall, conv: _Conversation, request: Request, notes: list[str]) -> ToolUse:
-        if call.name != "what_if":
-            notes.append(f"unknown tool {call.name!r}")
-            conv.tool_calls_used += 1
-            return ToolUse(call.name, call.arguments, json.dumps({"error": "unknown_tool", "detail":
-                           f"no tool {call.name!r}; the only tool is what_if"}), True)
-        if conv.tool_calls_used >= self.config.max_tool_calls:
-            notes.append("tool budget exhausted")
-            return ToolUse(call.name, call.arguments, json.dumps({"error": "tool_budget_exhausted",
-                                                                  "detail": TOOL_BUDGET_NOTE}), True)
-        try:
-            args = json.loads(call.arguments) if call.arguments.strip() else {}
-            if isinstance(args, dict) and isinstance(args.get("action"), dict):
-                args = args["action"]  # the tool's schema wraps the action as `action` (providers want an object)
-            action = action_adapter(self.action_set).validate_python(args)
-        except (ValueError, ValidationError) as exc:
-            conv.tool_calls_used += 1
-            detail = exc.errors()[0]["msg"] if isinstance(exc, ValidationError) else str(exc)
-            return ToolUse(call.name, call.arguments, json.dumps({"error": "not_in_interface",
-                                                                  "detail": str(detail)[:200]}), True)
-        outside = setpoint_outside_range(action)
-        if outside is not None:  # the shadow refuses it outright: answered as the MCP tool answers, at no cost
-            notes.append("what-if outside the validated range")
-            return ToolUse(call.name, call.arguments, json.dumps({"error": "out_of_range", "detail": outside}), True)
-        conv.tool_calls_used += 1
-        outcome = request.what_if(action)
-        return ToolUse(call.name, call.arguments, json.dumps(outcome.as_dict(), sort_keys=True), False)
+        checked = check_what_if(call.name, call.arguments, conv.tool_calls_used, self.config.max_tool_calls,
+                                self.action_set)
+        if checked.note is not None:
+            notes.append(checked.note)
+        conv.tool_calls_used += checked.counts
+        if checked.refusal is not None:
+            return checked.refusal
+        return what_if_use(call.name, call.arguments, request.what_if(checked.action))
 
     def _record(self, turn: Turn, sent: tuple[dict, ...], uses: tuple[ToolUse, ...]) -> ModelTurn:
         u = turn.usage

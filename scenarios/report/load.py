@@ -22,6 +22,7 @@ import numpy as np
 from asm.interface import Proposal, parse_proposal
 from asm.invocation import InvocationPolicy
 from scenarios.campaign import BENCHMARK, DATA, SUITE_COPY, CampaignManifest, episode_key, load_campaign
+from scenarios.inspect_log import is_inspect_log, load_inspect_log
 from scenarios.model import CampaignError, FaultSpec, Suite, load_suite
 from scenarios.episode import EpisodeResult
 
@@ -134,16 +135,26 @@ def _trajectory(path: Path) -> Trajectory | None:
 def _invocations(path: Path) -> tuple[Invocation, ...]:
     if not path.exists():
         return ()
-    out = []
+    entries = []
     for i, line in enumerate(path.read_text().splitlines(), 1):
         try:
-            e = json.loads(line)
+            entries.append(json.loads(line))
+        except ValueError as exc:
+            raise CampaignError(f"{path} line {i} is not an invocation record: {exc}") from None
+    return _parse_invocations(entries, str(path))
+
+
+def _parse_invocations(entries, where: str) -> tuple[Invocation, ...]:
+    """Invocation records from a log's entries (a .log.jsonl's lines, an inspect sample's store)."""
+    out = []
+    for i, e in enumerate(entries, 1):
+        try:
             attempts = tuple(Attempt(a["proposal"], bool(a["accepted"]), tuple(a["reasons"]), bool(a.get("held", False)),
                                      a.get("transcript")) for a in e["attempts"])
             out.append(Invocation(float(e["time_h"]), e["trigger"], e["summary"], int(e.get("summary_tokens", 0)),
                                   attempts, e.get("shadow")))
         except (ValueError, KeyError, TypeError) as exc:
-            raise CampaignError(f"{path} line {i} is not an invocation record: {exc}") from None
+            raise CampaignError(f"{where} line {i} is not an invocation record: {exc}") from None
     return tuple(out)
 
 
@@ -175,8 +186,11 @@ def identify_suite(path: Path, manifest: CampaignManifest, ids: list[str]) -> Su
 
 
 def load(path: Path) -> Campaign:
-    """A finished campaign directory; refuses an empty or foreign one."""
+    """A finished campaign directory, or an inspect log read as one; refuses an empty or
+    foreign one."""
     path = Path(path)
+    if is_inspect_log(path):
+        return _load_inspect_log(path)
     if not path.is_dir():
         raise CampaignError(f"{path} is not a directory")
     if not any(path.iterdir()):
@@ -193,6 +207,20 @@ def load(path: Path) -> Campaign:
         runs.append(EpisodeRun(r, _trajectory(traj / f"{key}.npz"), _invocations(traj / f"{key}.log.jsonl"),
                                faults.get(r.scenario, ())))
     return Campaign(path, manifest, tuple(runs), suite)
+
+
+def _load_inspect_log(path: Path) -> Campaign:
+    """An inspect log's episodes and invocation logs (it keeps no trajectories: the figures
+    that draw one leave that episode out, as for a campaign run without them)."""
+    log = load_inspect_log(path)
+    if not log.episodes:
+        raise CampaignError(f"{path} holds no finished episode")
+    suite = identify_suite(path, log.manifest, list(dict.fromkeys(e.scenario for e in log.episodes)))
+    faults = {s.id: s.faults for s in suite.scenarios} if suite is not None else {}
+    runs = tuple(EpisodeRun(e, None, _parse_invocations(log.invocations.get(episode_key(e.scenario, e.seed), ()),
+                                                        f"{path} sample {episode_key(e.scenario, e.seed)}"),
+                            faults.get(e.scenario, ())) for e in log.episodes)
+    return Campaign(path, log.manifest, runs, suite)
 
 
 def load_all(paths: list[Path]) -> list[Campaign]:
