@@ -542,7 +542,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="directory for the ended episode's episodes.jsonl line, log and supervisor record")
     mcp.set_defaults(func=_cmd_mcp)
     report = sub.add_parser("report", help="the paper's tables and figures and the episode viewer from campaigns")
-    report.add_argument("dirs", nargs="+", help="campaign directories of one suite")
+    report.add_argument("dirs", nargs="+", help="campaign directories of one suite, or inspect logs (LOG.eval, LOG.eval#EPOCH)")
     report.add_argument("--out", required=True, help="report directory (a previous report there is replaced)")
     report.add_argument("--replicates", type=int, default=2000, help="cluster-bootstrap replicates per contrast")
     report.add_argument("--workers", type=int, default=2, help="processes drawing the figures (default: 2)")

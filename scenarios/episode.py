@@ -519,11 +519,14 @@ def invocation_log(run: LoopRun) -> str:
     return "".join(json.dumps(e, separators=(",", ":")) + "\n" for e in run.log)
 
 
-def save_trajectory(path: Path, rec: ScanRecord) -> None:
-    """Decimated trajectory of every tag (XMEAS, XMV, true outputs), written atomically."""
+def decimated(rec: ScanRecord) -> dict[str, np.ndarray]:
+    """The trajectory of every tag (XMEAS, XMV, true outputs) every 0.1 h and at the end."""
     keep = (rec.steps % TRAJECTORY_EVERY_STEPS == 0) | (rec.steps == rec.steps[-1])
-    atomic_savez(
-        path, time_h=rec.steps[keep] * STEP_H, xmeas=rec.y[keep], xmv=rec.xmv[keep], true=rec.true[keep],
-        xmeas_names=np.array(tags.XMEAS.names), xmv_names=np.array(tags.XMV.names),
-        true_names=np.array(tags.TRUE_OUTPUTS.names),
-    )
+    return {"time_h": rec.steps[keep] * STEP_H, "xmeas": rec.y[keep], "xmv": rec.xmv[keep], "true": rec.true[keep],
+            "xmeas_names": np.array(tags.XMEAS.names), "xmv_names": np.array(tags.XMV.names),
+            "true_names": np.array(tags.TRUE_OUTPUTS.names)}
+
+
+def save_trajectory(path: Path, rec: ScanRecord) -> None:
+    """The decimated trajectory, written atomically."""
+    atomic_savez(path, **decimated(rec))

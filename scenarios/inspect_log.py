@@ -21,11 +21,13 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from scenarios.campaign import CampaignManifest, episode_key, load_campaign
-from scenarios.episode import EpisodeResult
+from scenarios.episode import EpisodeResult, decimated
+from tep_casadi.regulatory.closed_loop import ScanRecord
 from scenarios.model import CampaignError
 
 EPISODE_STORE_KEY = "tep_asm:episode"  # the episode's episodes.jsonl line, as a JSON object
 LOG_STORE_KEY = "tep_asm:invocations"  # the episode's .log.jsonl lines, as JSON objects
+TRAJECTORY_STORE_KEY = "tep_asm:trajectory"  # its decimated trajectory (``trajectory_record``)
 MANIFEST_METADATA_KEY = "tep_asm:manifest"  # the task's metadata: the campaign manifest's fields
 LOG_SUFFIXES = (".eval", ".json")  # inspect's two log formats
 
@@ -38,6 +40,13 @@ class InspectCampaign:
     manifest: CampaignManifest
     episodes: tuple[EpisodeResult, ...]
     invocations: dict[str, tuple[dict, ...]]
+    trajectories: dict[str, dict]  # by episode key, as ``trajectory_record`` wrote it
+
+
+def trajectory_record(rec: ScanRecord) -> dict:
+    """An episode's decimated trajectory (``scenarios.episode.decimated``, the arrays a
+    campaign's .npz holds) as JSON lists: a float's JSON text is its exact value."""
+    return {k: v.tolist() for k, v in decimated(rec).items()}
 
 
 def split_epoch(path: Path) -> tuple[Path, int | None]:
@@ -85,7 +94,7 @@ def load_inspect_log(path: Path) -> InspectCampaign:
     if epoch is not None and epoch not in epochs:
         raise CampaignError(f"{base} has no epoch {epoch} (it has {', '.join(map(str, epochs)) or 'none'})")
     chosen = epoch if epoch is not None else (epochs[0] if epochs else None)
-    episodes, invocations = [], {}
+    episodes, invocations, trajectories = [], {}, {}
     for s in samples:
         if s.epoch != chosen or EPISODE_STORE_KEY not in (s.store or {}):
             continue
@@ -95,9 +104,11 @@ def load_inspect_log(path: Path) -> InspectCampaign:
             raise CampaignError(f"{base}: sample {s.id} epoch {s.epoch} holds no valid episode record") from None
         episodes.append(e)
         invocations[episode_key(e.scenario, e.seed)] = tuple(s.store.get(LOG_STORE_KEY) or ())
+        if s.store.get(TRAJECTORY_STORE_KEY) is not None:
+            trajectories[episode_key(e.scenario, e.seed)] = s.store[TRAJECTORY_STORE_KEY]
     if any(e.config != manifest.config for e in episodes):
         raise CampaignError(f"{base} mixes configurations: its manifest says {manifest.config}")
-    return InspectCampaign(manifest, tuple(episodes), invocations)
+    return InspectCampaign(manifest, tuple(episodes), invocations, trajectories)
 
 
 def load_campaign_or_log(path: Path) -> tuple[CampaignManifest, list[EpisodeResult]]:

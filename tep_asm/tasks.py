@@ -6,8 +6,9 @@ invocation policy. Each invocation of the decision layer is the model's turns th
 inspect (``Model.generate``) with the same two-part system prompt, the same first message
 and the same ``what_if`` tool (its schema, its budget and its refusals are the native
 path's own, ``asm.llm.supervisor``); the proposal goes to the validator, and a rejection
-comes back as the native loop's one revision. The simulation runs in worker threads, so
-inspect's event loop keeps serving the other samples (``--max-samples N``).
+comes back as the native loop's one revision. Each episode is simulated in a process of its
+own (``tep_asm.worker``), so inspect's event loop keeps serving the other samples
+(``--max-samples N`` runs N episodes at once, on as many cores).
 
 Each sample's store keeps the episode's ``episodes.jsonl`` line and its invocation log
 (summary, messages, tool calls with their what-if results, proposal, verdict and reasons),
@@ -38,7 +39,6 @@ from inspect_ai.model import (ChatMessage, ChatMessageAssistant, ChatMessageSyst
 from inspect_ai.scorer import Metric, SampleScore, Score, Target, metric, scorer
 from inspect_ai.solver import Generate, Solver, TaskState, solver
 from inspect_ai.tool import ToolCallError, ToolInfo, ToolParams
-from threadpoolctl import threadpool_limits
 
 try:  # inspect's own error for what the user must fix: printed as one line, no traceback
     from inspect_ai._util.error import PrerequisiteError as TaskParameterError
@@ -57,10 +57,11 @@ from asm.validator import ValidatorMode
 from scenarios.campaign import (BENCHMARK, BENCHMARK_V2, BENCHMARK_V3, CampaignManifest, git_commit,
                                 package_version, check_frozen, episode_key)
 from scenarios.configs import Config, config as config_named
-from scenarios.episode import EpisodeResult, EpisodeSession, met
-from scenarios.inspect_log import EPISODE_STORE_KEY, LOG_STORE_KEY, MANIFEST_METADATA_KEY
+from scenarios.episode import EpisodeResult, met
+from scenarios.inspect_log import EPISODE_STORE_KEY, LOG_STORE_KEY, MANIFEST_METADATA_KEY, TRAJECTORY_STORE_KEY
 from scenarios.model import CampaignError, Suite, load_suite
 from scenarios.stats import cluster_bootstrap
+from tep_asm.worker import EpisodeWorker
 from tep_casadi.regulatory.actions import ActionSet
 
 PARAMETERS = ("config", "validator", "start", "horizon_h", "suite")
@@ -290,22 +291,27 @@ def _tool_error(use: ToolUse) -> ToolCallError | None:
 
 @solver
 def supervised_episode(spec: EpisodeSpec) -> Solver:
-    """One supervised episode of the sample's (scenario, seed) under ``spec``."""
+    """One supervised episode of the sample's (scenario, seed) under ``spec``, simulated in
+    a process of its own (``tep_asm.worker``) while the model's turns run here."""
 
     async def solve(state: TaskState, generate: Generate) -> TaskState:
-        # episodes run side by side, one BLAS thread each, as a campaign's workers do
-        threadpool_limits(limits=1)
         scenario = spec.suite.scenario(state.metadata["scenario"])
         seed = int(state.metadata["seed"])
         invoker = InspectInvoker(get_model(), spec.prompt, scenario.interface, spec.tool_budget, spec.config.label)
-        session = await asyncio.to_thread(EpisodeSession, scenario, seed, spec.config, spec.horizon_h)
-        while session.request is not None:
-            reply = await invoker.propose(session.request)
-            await asyncio.to_thread(session.answer, reply)
-        result, run = await asyncio.to_thread(session.finish)
-        state.store.set(EPISODE_STORE_KEY, json.loads(result.to_json()))
-        state.store.set(LOG_STORE_KEY, [json.loads(json.dumps(e)) for e in run.log])
+        worker = EpisodeWorker(scenario, seed, spec.config, spec.horizon_h)
+        try:
+            view, reply = await worker.first(), None
+            while view is not None:
+                reply = await invoker.propose(worker.request(view, reply))
+                view = await worker.answer(reply)
+            done = await worker.finish()
+        finally:
+            worker.close()
+        state.store.set(EPISODE_STORE_KEY, done.line)
+        state.store.set(LOG_STORE_KEY, done.log)
+        state.store.set(TRAJECTORY_STORE_KEY, done.trajectory)
         state.messages = invoker.shown
+        result = EpisodeResult.model_validate_json(json.dumps(done.line))
         state.output = ModelOutput.from_content(str(invoker.model), _outcome_text(result))
         state.completed = True
         return state

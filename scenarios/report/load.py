@@ -209,15 +209,23 @@ def load(path: Path) -> Campaign:
     return Campaign(path, manifest, tuple(runs), suite)
 
 
+def _stored_trajectory(record: dict | None) -> Trajectory | None:
+    if record is None:
+        return None
+    return Trajectory(np.asarray(record["time_h"], float), np.asarray(record["xmeas"], float),
+                      np.asarray(record["xmv"], float), np.asarray(record["true"], float),
+                      tuple(record["xmeas_names"]), tuple(record["xmv_names"]), tuple(record["true_names"]))
+
+
 def _load_inspect_log(path: Path) -> Campaign:
-    """An inspect log's episodes and invocation logs (it keeps no trajectories: the figures
-    that draw one leave that episode out, as for a campaign run without them)."""
+    """An inspect log's episodes, invocation logs and trajectories, as a campaign's."""
     log = load_inspect_log(path)
     if not log.episodes:
         raise CampaignError(f"{path} holds no finished episode")
     suite = identify_suite(path, log.manifest, list(dict.fromkeys(e.scenario for e in log.episodes)))
     faults = {s.id: s.faults for s in suite.scenarios} if suite is not None else {}
-    runs = tuple(EpisodeRun(e, None, _parse_invocations(log.invocations.get(episode_key(e.scenario, e.seed), ()),
+    runs = tuple(EpisodeRun(e, _stored_trajectory(log.trajectories.get(episode_key(e.scenario, e.seed))),
+                            _parse_invocations(log.invocations.get(episode_key(e.scenario, e.seed), ()),
                                                         f"{path} sample {episode_key(e.scenario, e.seed)}"),
                             faults.get(e.scenario, ())) for e in log.episodes)
     return Campaign(path, log.manifest, runs, suite)
