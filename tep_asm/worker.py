@@ -1,11 +1,12 @@
 """One supervised episode in a process of its own, driven over a pipe by the inspect solver.
 
 Why a process and not a thread: two episodes stepped in threads of one process corrupt
-each other's shadow projections (measured: the summaries' ``projection_if_held`` and
-``measured_vs_nominal`` differ from a serial run while the plant's own record does not),
-because the compiled simulation keeps per-function work memory. A process per episode is
-what a campaign's workers are, with one BLAS thread each, so an episode here is the
-native one bit for bit.
+each other's estimates (measured: the summaries' ``projection_if_held`` and
+``measured_vs_nominal`` differ from a serial run while the plant's own record does not).
+The estimator's compiled functions evaluate on buffers that are one per process
+(``estimation.ekf``'s cached ``BufferedFunction`` instances), so one process is one
+episode. That is what a campaign's workers are, with one BLAS thread each, so an episode
+here is the native one bit for bit.
 
 The protocol is the ``EpisodeSession`` itself, remoted: the worker sends each request (the
 summary, the time, the rejection reasons, whether it is a revision); the solver asks
