@@ -23,7 +23,7 @@ from inspect_ai import eval as inspect_eval  # noqa: E402
 from inspect_ai.model import (ChatMessageTool, GenerateConfig, ModelAPI, ModelOutput, ModelUsage,  # noqa: E402
                               get_model, modelapi)
 
-from asm.interface import Proposal  # noqa: E402
+from asm.interface import WHAT_IF_CALLS, Proposal  # noqa: E402
 from asm.scripted import supervise  # noqa: E402
 from scenarios.campaign import BENCHMARK_V2, CampaignManifest, write_jsonl  # noqa: E402
 from scenarios.compare import compare  # noqa: E402
@@ -170,6 +170,28 @@ def test_the_tool_loop_runs_a_what_if_through_inspects_mock_provider(tmp_path):
     tool_messages = [m for m in sample.messages if m.role == "tool"]
     assert tool_messages and tool_messages[0].text == use["result"]
     assert Path(log.location).exists()
+
+
+def test_the_what_if_budget_and_the_turn_limit_are_the_native_ones(tmp_path):
+    """A model that calls the what-if at every turn, whatever the tool choice: the budget's
+    calls are simulated, every later one is refused at no cost with the native refusal, and
+    at the native turn limit the invocation is a fault and the layer holds."""
+
+    def policy(input, tools, tool_choice, config):
+        out = ModelOutput.for_tool_call("mockllm", "what_if", {"action": {"kind": "none"}})
+        out.usage = USAGE
+        return out
+
+    log = inspect_eval(benchmark_v2(horizon_h=2.5), model=get_model("mockllm/model", custom_outputs=policy),
+                       sample_id="M1_seed1", log_dir=str(tmp_path), display="none")[0]
+    entry = log.samples[0].store[LOG_STORE_KEY][0]
+    (attempt,) = entry["attempts"]
+    transcript = attempt["transcript"]
+    uses = [u for t in transcript["turns"] for u in t["tool_uses"]]
+    assert len(transcript["turns"]) == WHAT_IF_CALLS + 4
+    assert [u["is_error"] for u in uses] == [False] * WHAT_IF_CALLS + [True] * 4
+    assert all(json.loads(u["result"])["error"] == "tool_budget_exhausted" for u in uses[WHAT_IF_CALLS:])
+    assert transcript["fault"] == "turn_limit" and attempt["held"]
 
 
 @pytest.mark.slow  # the parity episodes: a minute of simulation on two cores
