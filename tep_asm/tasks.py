@@ -34,6 +34,7 @@ from pathlib import Path
 
 from inspect_ai import Task, task
 from inspect_ai.dataset import Sample
+from inspect_ai.log import transcript as inspect_transcript
 from inspect_ai.model import (ChatMessage, ChatMessageAssistant, ChatMessageSystem, ChatMessageTool,
                               ChatMessageUser, ContentReasoning, Model, ModelOutput, get_model)
 from inspect_ai.scorer import Metric, SampleScore, Score, Target, metric, scorer
@@ -79,12 +80,7 @@ class EpisodeSpec:
     config: Config
     horizon_h: float
     tool_budget: int
-
-    @property
-    def prompt(self) -> SystemPrompt:
-        interface = self.suite.scenarios[0].interface
-        return system_prompt(self.config.regulatory.configuration, self.config.shadow_start is ShadowStart.FDI,
-                             interface)
+    prompt: SystemPrompt  # Part A and the Part B of this configuration and the suite's interface
 
 
 def _enum(kind, value: str | None, name: str):
@@ -125,7 +121,9 @@ def episode_spec(suite_path: Path, config: str, validator: str | None, start: st
         raise TaskParameterError(f"tep_asm: task parameter horizon_h={horizon:g} is outside (0, {suite.horizon_h:g}] "
                                  "h, the suite's horizon")
     budget = row.model.max_tool_calls if row.model is not None else WHAT_IF_CALLS
-    return EpisodeSpec(suite, row, horizon, budget)
+    prompt = system_prompt(row.regulatory.configuration, row.shadow_start is ShadowStart.FDI,
+                           suite.scenarios[0].interface)  # a suite has one interface
+    return EpisodeSpec(suite, row, horizon, budget, prompt)
 
 
 def manifest_fields(spec: EpisodeSpec) -> dict:
@@ -303,7 +301,10 @@ def supervised_episode(spec: EpisodeSpec) -> Solver:
             view, reply = await worker.first(), None
             while view is not None:
                 reply = await invoker.propose(worker.request(view, reply))
-                view = await worker.answer(reply)
+                verdict, next_view = await worker.answer(reply)
+                # the verdict in inspect's own transcript, beside the model calls it follows
+                inspect_transcript().info({"time_h": view.time_h, **verdict}, source="validator")
+                view = next_view
             done = await worker.finish()
         finally:
             worker.close()

@@ -77,8 +77,8 @@ def serve(conn, scenario_json: str, seed: int, config: Config, horizon_h: float)
                 if kind == "what_if":
                     conn.send(("outcome", session.request.what_if(payload)))
                 elif kind == "answer":
-                    session.answer(payload)
-                    conn.send(("request", _view(session)))
+                    verdict = session.answer(payload)
+                    conn.send(("verdict", ({k: v for k, v in verdict.items() if k != "transcript"}, _view(session))))
                 else:
                     raise ValueError(f"unknown message {kind!r}")
             result, run = session.finish()
@@ -124,13 +124,14 @@ class EpisodeWorker:
     async def first(self) -> RequestView | None:
         return await asyncio.to_thread(self._receive, "request")
 
-    async def answer(self, reply: Reply) -> RequestView | None:
-        """Give the layer the reply (its conversation stays here); the next request, or None."""
+    async def answer(self, reply: Reply) -> tuple[dict, RequestView | None]:
+        """Give the layer the reply (its conversation stays here): the validator's record of
+        it (proposal, accepted, reasons, held) and the next request, or None at the end."""
         sent = Reply(reply.text, reply.fault, reply.transcript if isinstance(reply.transcript, Transcript) else None)
 
         def exchange():
             self._conn.send(("answer", sent))
-            return self._receive("request")
+            return self._receive("verdict")
 
         return await asyncio.to_thread(exchange)
 

@@ -169,6 +169,11 @@ def test_the_tool_loop_runs_a_what_if_through_inspects_mock_provider(tmp_path):
     assert not use["is_error"] and "within_constraints" in json.loads(use["result"])
     tool_messages = [m for m in sample.messages if m.role == "tool"]
     assert tool_messages and tool_messages[0].text == use["result"]
+    # each verdict is an event of inspect's transcript too, with the validator's record
+    verdicts = [e.data for e in sample.events if e.event == "info" and e.source == "validator"]
+    log_attempts = [a for e in sample.store[LOG_STORE_KEY] for a in e["attempts"]]
+    assert [(v["proposal"], v["accepted"], v["reasons"]) for v in verdicts] == \
+        [(a["proposal"], a["accepted"], a["reasons"]) for a in log_attempts]
     assert Path(log.location).exists()
 
 
