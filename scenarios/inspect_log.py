@@ -7,7 +7,9 @@ package and commit). Reading a log is then the campaign loader's job done from a
 file: the same manifest type and the same episode records, so a comparison or a report
 of an inspect log is computed by the same code as a native campaign's.
 
-A log of several epochs holds several replicates; a campaign is one, so such a log is
+Its configuration reads as ``CONFIG@PROVIDER:MODEL`` (the task's ``config`` under
+inspect's ``--model``): the episode lines in the store keep the layer's configuration alone, as a
+native campaign's. A log of several epochs holds several replicates; a campaign is one, so such a log is
 named with the epoch: ``LOG.eval#2``. A sample that errored has no episode and is left
 out, as an episode not yet run is absent from a resumed campaign.
 """
@@ -108,7 +110,12 @@ def load_inspect_log(path: Path) -> InspectCampaign:
             trajectories[episode_key(e.scenario, e.seed)] = s.store[TRAJECTORY_STORE_KEY]
     if any(e.config != manifest.config for e in episodes):
         raise CampaignError(f"{base} mixes configurations: its manifest says {manifest.config}")
-    return InspectCampaign(manifest, tuple(episodes), invocations, trajectories)
+    # read as a campaign, the configuration is the layer's settings under the log's model,
+    # so that logs of two models under one configuration compare and report side by side;
+    # the model's provider/name path as one name, since a configuration names a folder
+    label = f"{manifest.config}@{log.eval.model.replace('/', ':')}"
+    return InspectCampaign(manifest.model_copy(update={"config": label}),
+                           tuple(e.model_copy(update={"config": label}) for e in episodes), invocations, trajectories)
 
 
 def load_campaign_or_log(path: Path) -> tuple[CampaignManifest, list[EpisodeResult]]:

@@ -248,6 +248,8 @@ def test_the_command_runs_the_registered_task_offline(tmp_path):
     (path,) = tmp_path.glob("*.eval")
     campaign = load_inspect_log(path)
     assert [e.scenario for e in campaign.episodes] == ["M1"] and campaign.manifest.unfrozen
+    assert campaign.manifest.config == "sonnet5-high@mockllm:model"  # the layer's configuration under the model
+    assert campaign.episodes[0].config == campaign.manifest.config
 
 
 @pytest.mark.parametrize("args, says", [
