@@ -174,6 +174,9 @@ class InspectInvoker:
     label: str
     shown: list[ChatMessage] = field(default_factory=list)  # every message of the episode, for the viewer
 
+    def __post_init__(self) -> None:
+        self._tools = [_what_if_tool(self.action_set)]
+
     async def propose(self, request: Request) -> Reply:
         notes: list[str] = []
         turns: list[ModelTurn] = []
@@ -189,13 +192,12 @@ class InspectInvoker:
             self._add(chat, ChatMessageUser(content=summary_message(request),
                                             metadata={"summary": dict(request.summary.document)}))
             sent_from = 0
-        tools = [_what_if_tool(self.action_set)]
         reprompted, decision, fault = False, None, None
         max_turns = self.tool_budget + 4
         for _ in range(max_turns):
             allow = chat.tool_calls_used < self.tool_budget
             sent = tuple(_dump(m) for m in chat.messages[sent_from:] if m.role != "system")
-            output = await self.model.generate(chat.messages, tools=tools, tool_choice="auto" if allow else "none")
+            output = await self.model.generate(chat.messages, tools=self._tools, tool_choice="auto" if allow else "none")
             if not output.choices:  # the provider gave no message (its error says why): the layer holds
                 fault = Reason("provider_error", "provider", str(output.error or "no message in the response")[:200])
                 break
@@ -241,15 +243,15 @@ class InspectInvoker:
             checked = CheckedCall(None, ToolUse(call.function, "", json.dumps(
                 {"error": "not_in_interface", "detail": str(call.parse_error)[:200]}), True), True)
         else:
-            checked = check_what_if(call.function, json.dumps(call.arguments, sort_keys=True), chat.tool_calls_used,
-                                    self.tool_budget, self.action_set)
+            arguments = json.dumps(call.arguments, sort_keys=True)
+            checked = check_what_if(call.function, arguments, chat.tool_calls_used, self.tool_budget, self.action_set)
         if checked.note is not None:
             notes.append(checked.note)
         chat.tool_calls_used += checked.counts
         if checked.refusal is not None:
             return checked.refusal
         outcome = await asyncio.to_thread(request.what_if, checked.action)
-        return what_if_use(call.function, json.dumps(call.arguments, sort_keys=True), outcome)
+        return what_if_use(call.function, arguments, outcome)
 
     def _record(self, output: ModelOutput, sent: tuple[dict, ...], uses: tuple[ToolUse, ...]) -> ModelTurn:
         u = output.usage

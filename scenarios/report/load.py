@@ -128,8 +128,13 @@ def _trajectory(path: Path) -> Trajectory | None:
     if not path.exists():
         return None
     with np.load(path) as z:
-        return Trajectory(z["time_h"], z["xmeas"], z["xmv"], z["true"], tuple(str(n) for n in z["xmeas_names"]),
-                          tuple(str(n) for n in z["xmv_names"]), tuple(str(n) for n in z["true_names"]))
+        return _trajectory_of(z)
+
+
+def _trajectory_of(arrays) -> Trajectory:
+    """A trajectory from ``scenarios.episode.decimated``'s arrays (an .npz's, or their JSON lists)."""
+    return Trajectory(*(np.asarray(arrays[k], float) for k in ("time_h", "xmeas", "xmv", "true")),
+                      *(tuple(str(n) for n in arrays[k]) for k in ("xmeas_names", "xmv_names", "true_names")))
 
 
 def _invocations(path: Path) -> tuple[Invocation, ...]:
@@ -210,11 +215,7 @@ def load(path: Path) -> Campaign:
 
 
 def _stored_trajectory(record: dict | None) -> Trajectory | None:
-    if record is None:
-        return None
-    return Trajectory(np.asarray(record["time_h"], float), np.asarray(record["xmeas"], float),
-                      np.asarray(record["xmv"], float), np.asarray(record["true"], float),
-                      tuple(record["xmeas_names"]), tuple(record["xmv_names"]), tuple(record["true_names"]))
+    return None if record is None else _trajectory_of(record)
 
 
 def _load_inspect_log(path: Path) -> Campaign:
