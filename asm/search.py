@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from asm.interface import COOLDOWN_H, MAX_MOVE, Diagnosis, proposal_model
 from asm.protocol import Reply, Request
 from asm.scripted import diagnose
-from asm.summary import SummaryDocument
+from asm.summary import SummaryDocument, shown_half_unit
 from asm.validator import ValidatorSettings
 from estimation.whatif import Outcome
 from tep_casadi import tags
@@ -84,8 +84,13 @@ def candidates(doc: SummaryDocument, now_h: float, action_set: ActionSet = Actio
         if t.name not in sp or t.name in moved or sp[t.name] is None:
             continue
         seen = {sp[t.name]}
+        # the set-point itself may lie half a shown digit from what the summary shows, and
+        # the candidate is rounded to 1e-3: a full move is shortened by both, so that it is
+        # within the limit from wherever the set-point really is
+        reach = MAX_MOVE[t.name] - shown_half_unit(sp[t.name]) - 5e-4
         for f in MOVES:
-            v = round(min(max(sp[t.name] + f * MAX_MOVE[t.name], t.range_low), t.range_high), 3)
+            move = max(-reach, min(reach, f * MAX_MOVE[t.name]))
+            v = round(min(max(sp[t.name] + move, t.range_low), t.range_high), 3)
             if v not in seen and abs(v - sp[t.name]) <= MAX_MOVE[t.name] + 1e-9:
                 seen.add(v)
                 out.append(SetpointAction(kind="setpoint", setpoint=t.name, value=v))

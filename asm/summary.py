@@ -283,10 +283,21 @@ class SummaryDocument(TypedDict):
     measured_vs_nominal: NotRequired[dict[str, NominalDeviation]]
 
 
-def _round(x: float, digits: int = 4) -> float | None:
+SHOWN_DIGITS = 4  # significant digits of the numbers the summary shows
+
+
+def _round(x: float, digits: int = SHOWN_DIGITS) -> float | None:
     if x is None or not math.isfinite(x):
         return None
     return float(f"{x:.{digits}g}")
+
+
+def shown_half_unit(shown: float, digits: int = SHOWN_DIGITS) -> float:
+    """Half the last digit the summary shows of a number it shows as ``shown``: the value
+    itself lies within this of it (a set-point of 2748.125 kPa is shown as 2748)."""
+    if shown == 0.0 or not math.isfinite(shown):
+        return 0.0
+    return 0.5 * 10.0 ** (math.floor(math.log10(abs(shown))) - (digits - 1))
 
 
 def _col(inp: SummaryInputs, name: str) -> np.ndarray:

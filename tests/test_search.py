@@ -47,6 +47,31 @@ def test_every_candidate_passes_the_validators_static_rules_and_the_set_is_the_s
         assert t.range_low <= a.value <= t.range_high and abs(a.value - SP[a.setpoint]) <= MAX_MOVE[a.setpoint] + 1e-9
 
 
+
+def test_a_full_move_from_a_set_point_shown_rounded_is_within_the_limit_from_the_set_point_itself():
+    """The summary shows four significant digits (a pressure set-point of 2748.125 kPa as
+    2748): a full move from what it shows must pass the validator, which measures the move
+    from the set-point itself, wherever within the shown digit that lies."""
+    from asm.summary import _round, shown_half_unit
+
+    rng = np.random.default_rng(5)
+    settings, state = ValidatorSettings(), ValidatorState()
+    for _ in range(40):
+        true = {t.name: float(rng.uniform(t.range_low + MAX_MOVE[t.name], t.range_high - MAX_MOVE[t.name]))
+                for t in tags.SETPOINTS}
+        shown = {n: _round(v) for n, v in true.items()}
+        assert all(abs(true[n] - shown[n]) <= shown_half_unit(shown[n]) + 1e-12 for n in true)
+        doc = {"controller": {"setpoints": {n: {"value": v, "unit": ""} for n, v in shown.items()},
+                              "protections_on": []}, "recent_actions": []}
+        moves = [a for a in candidates(doc, 5.0) if isinstance(a, SetpointAction)]
+        assert {a.setpoint for a in moves} == set(tags.SETPOINTS.names)
+        for a in moves:
+            assert not static_reasons(Proposal(diagnosis="unknown", action=a), settings, state, 5.0, true,
+                                      {"overrides": False, "trims": False}), (a, true[a.setpoint])
+            # a full move stays within a shown digit and a rounding of the limit
+            assert abs(a.value - shown[a.setpoint]) >= (
+                min(abs(f) for f in MOVES) * MAX_MOVE[a.setpoint] - 1e-9)
+
 def test_a_set_point_in_its_cooldown_is_not_a_candidate_nor_is_any_procedure():
     recent = [{"time_h": 4.8, "action": {"kind": "setpoint", "setpoint": "reactor_pressure", "value": 2650.0}}]
     acts = candidates(_doc(recent=recent), 5.0)
