@@ -143,7 +143,13 @@ class FdiSettings:
       probability of its last ``freeze_scans`` differences being that small under its
       noise is below ``freeze_alpha``;
     * ``tags``, ``valves``: the transmitters (continuous XMEAS) and valves (XMV) doubted;
-      None: all of them."""
+      None: all of them;
+    * ``quiet_pace``: how fast the filter lets each disturbance it estimates walk while no
+      test has found that disturbance moving, as a fraction of the operator's default walk
+      (``estimation.ekf.ESTIMATED_DISTURBANCES``); one found moving walks at its kernel
+      process's pace. A filter that lets every disturbance walk at full pace at all times
+      absorbs a transmitter's offset into the disturbance beside it within a few scans;
+      the random variation's competitor tests for the faster walk instead."""
 
     false_alarm_per_scan: float = 1e-3
     threshold: float | None = None
@@ -155,8 +161,12 @@ class FdiSettings:
     freeze_alpha: float = 1e-9
     tags: tuple[str, ...] | None = None
     valves: tuple[str, ...] | None = None
+    quiet_pace: float = 1.0
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.quiet_pace) and 0.0 < self.quiet_pace <= 1.0):
+            raise ValueError(f"FDI setting quiet_pace = {self.quiet_pace}: a fraction of the default walk, "
+                             "above 0 and at most 1")
         for name in ("false_alarm_per_scan", "freeze_alpha"):
             v = getattr(self, name)
             if not (np.isfinite(v) and 0.0 < v < 1.0):
@@ -297,9 +307,11 @@ class _Config:
     moving: tuple[str, ...] = ()
     # valves found sticking, with their dead bands (%): the filter runs them by the plant's valve law
     sticking: tuple[tuple[str, float], ...] = ()
+    quiet_pace: float = 1.0  # FdiSettings.quiet_pace: the estimated channels' walk while none is found moving
 
 
-def _config(faults: tuple[_Fault, ...], scan: int, changes: tuple[ProcessChange, ...] = ()) -> _Config:
+def _config(faults: tuple[_Fault, ...], scan: int, changes: tuple[ProcessChange, ...] = (),
+            quiet_pace: float = 1.0) -> _Config:
     on = [f for f in faults if f.onset <= scan]
     found = tuple(dict.fromkeys(c.signal for c in changes if c.onset_scan <= scan and c.shape != "sticking"))
     sticking = {c.signal: c.size for c in changes if c.onset_scan <= scan and c.shape == "sticking"}
@@ -309,7 +321,7 @@ def _config(faults: tuple[_Fault, ...], scan: int, changes: tuple[ProcessChange,
         tuple((f.tag, f.size) for f in on if f.kind is FaultKind.VALVE_STUCK),
         E._DISTURBANCE_NAMES + tuple(c for c in found if c not in _ESTIMATED_W),
         tuple(c for c in found if c in _ESTIMATED_W),
-        tuple((t, sticking[t]) for t in _STICKY if t in sticking))
+        tuple((t, sticking[t]) for t in _STICKY if t in sticking), quiet_pace)
 
 
 class _FaultAwareEKF(E.PlantEKF):
@@ -321,6 +333,11 @@ class _FaultAwareEKF(E.PlantEKF):
     def __init__(self, config: _Config, **kw) -> None:
         super().__init__(bias_tags=config.bias_tags, channels=config.channels, **kw)
         self.config = config
+        if config.quiet_pace != 1.0:  # the estimated channels' quiet walk (variance: the pace squared)
+            for i, name in enumerate(self.channels):
+                if name in _ESTIMATED_W:
+                    self._q_d[i] *= config.quiet_pace ** 2
+                    self._q[E.NX + i] = self._q_d[i]
         for name in config.moving:  # a channel found moving walks at least at its process's pace
             i = self.channels.index(name)
             q = max(self._q_d[i], E._walk_model(name).walk_std_per_sqrt_h ** 2 * E.SCAN_H)
@@ -510,7 +527,7 @@ class FdiEstimator:
         self._loops = VALVE_LOOPS
         self._loop_errors: deque[np.ndarray] = deque(maxlen=max(n for _c, n in VALVE_LOOPS.values()))
         self._released: list[tuple[_Fault, int]] = []
-        self._ekf = _FaultAwareEKF(_Config())
+        self._ekf = _FaultAwareEKF(_Config(quiet_pace=s.quiet_pace))
         self._bank = GlrBank(NC, NU, NW, self._window)
         self._sig: Signatures | None = None
         self._since_refresh = 0
@@ -751,7 +768,7 @@ class FdiEstimator:
         self.restarts += 1
         old = _labels(self._ekf.config)
         value = {lab: float(v) for lab, v in zip(old, good)}
-        config = _config(self._faults, self.scan, self._changes)
+        config = _config(self._faults, self.scan, self._changes, self.settings.quiet_pace)
         bias0 = np.array([value.get(("b", t), 0.0) for t in config.bias_tags]) if config.bias_tags else None
         ekf = _FaultAwareEKF(config, x0=np.asarray(good[:E.NX], float), bias0=bias0)
         for i, c in enumerate(config.channels):
@@ -843,7 +860,7 @@ class FdiEstimator:
             self._bias_hist[t] = deque(((sc, b) for sc, b in hist if sc <= cp.scan), maxlen=self._window)
         every = max(1, self._window // 20)
         for scan_no in range(cp.scan + 1, self.scan + 1):
-            want = _config(self._faults, scan_no, self._changes)
+            want = _config(self._faults, scan_no, self._changes, self.settings.quiet_pace)
             if want != config:
                 prev_xmv = self._history[scan_no - first_scan - 1].xmv if scan_no > first_scan else ekf.xmv_used
                 ekf = _resumed(want, ekf.filter.x, ekf.filter.P, ekf.step, config, self._faults, self._changes,
@@ -870,7 +887,7 @@ class FdiEstimator:
         self._ekf = ekf
 
     def _rebuild_now(self) -> None:
-        want = _config(self._faults, self.scan, self._changes)
+        want = _config(self._faults, self.scan, self._changes, self.settings.quiet_pace)
         self._ekf = _resumed(want, self._ekf.filter.x, self._ekf.filter.P, self._ekf.step, self._ekf.config,
                              self._faults, self._changes, (self._history[-1].xmv, self._ekf.valve_at))
 

@@ -45,7 +45,7 @@ def _fdi_settings(args: argparse.Namespace):
     split = lambda v: None if v is None else tuple(t for t in v.split(",") if t)  # noqa: E731
     kw = {k: v for k, v in (("false_alarm_per_scan", args.fdi_false_alarm), ("threshold", args.fdi_threshold),
                             ("isolation_odds", args.fdi_odds), ("tags", split(args.fdi_tags)),
-                            ("valves", split(args.fdi_valves))) if v is not None}
+                            ("valves", split(args.fdi_valves)), ("quiet_pace", args.fdi_quiet_pace)) if v is not None}
     try:
         return FdiSettings(**kw)
     except ValueError as exc:
@@ -588,6 +588,9 @@ def build_parser() -> argparse.ArgumentParser:
     det.add_argument("--fdi-tags", default=None, metavar="TAG,...",
                      help="the continuous XMEAS the tests doubt (default: all 22)")
     det.add_argument("--fdi-valves", default=None, metavar="XMV,...", help="the valves they doubt (default: all 12)")
+    det.add_argument("--fdi-quiet-pace", type=float, default=None, metavar="F",
+                     help="the estimated disturbances' walk while none is found moving, a fraction of the default "
+                          "walk (default: FdiSettings.quiet_pace)")
     det.set_defaults(func=_cmd_detection)
     snd = kinds.add_parser("soundness", help="the validator against the true counterfactual: every proposal labelled "
                                              "by rolling the true plant under it and holding")

@@ -438,6 +438,9 @@ def test_what_a_hypothesis_has_over_its_best_rival_is_its_energy_less_that_rival
     ({"tags": ("product_g",)}, "analyzer"),
     ({"valves": ("not_a_valve",)}, "not an XMV"),
     ({"window_h": 0.001}, "window_h"),
+    ({"quiet_pace": 0.0}, "quiet_pace"),
+    ({"quiet_pace": -0.1}, "quiet_pace"),
+    ({"quiet_pace": 1.5}, "quiet_pace"),
 ])
 def test_settings_out_of_range_are_refused_by_name(kwargs, message):
     with pytest.raises(ValueError, match=message):

@@ -110,6 +110,7 @@ def _bad_cases(tmp: Path, campaign: Path) -> dict[str, list[str]]:
         "detection --fdi-threshold -1": ["study", "detection", "--out", out, "--fdi-threshold", "-1"],
         "detection --fdi-false-alarm 0": ["study", "detection", "--out", out, "--fdi-false-alarm", "0"],
         "detection --fdi-odds 0.5": ["study", "detection", "--out", out, "--matrix", "--fdi-odds", "0.5"],
+        "detection --fdi-quiet-pace -0.1": ["study", "detection", "--out", out, "--matrix", "--fdi-quiet-pace", "-0.1"],
         "detection --fdi-tags unknown": ["study", "detection", "--out", out, "--matrix",
                                          "--fdi-tags", "reactor_pressure,no_such_tag"],
         "detection --fdi-tags analyzer": ["study", "detection", "--out", out, "--fdi-tags", "product_g"],
