@@ -333,11 +333,10 @@ class _FaultAwareEKF(E.PlantEKF):
     def __init__(self, config: _Config, **kw) -> None:
         super().__init__(bias_tags=config.bias_tags, channels=config.channels, **kw)
         self.config = config
-        if config.quiet_pace != 1.0:  # the estimated channels' quiet walk (variance: the pace squared)
-            for i, name in enumerate(self.channels):
-                if name in _ESTIMATED_W:
-                    self._q_d[i] *= config.quiet_pace ** 2
-                    self._q[E.NX + i] = self._q_d[i]
+        for i, name in enumerate(self.channels):  # the estimated channels' quiet walk (variance: pace squared)
+            if name in _ESTIMATED_W:
+                self._q_d[i] *= config.quiet_pace ** 2  # times 1.0 at the default: the filter as before, bit for bit
+                self._q[E.NX + i] = self._q_d[i]
         for name in config.moving:  # a channel found moving walks at least at its process's pace
             i = self.channels.index(name)
             q = max(self._q_d[i], E._walk_model(name).walk_std_per_sqrt_h ** 2 * E.SCAN_H)

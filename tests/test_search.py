@@ -47,7 +47,6 @@ def test_every_candidate_passes_the_validators_static_rules_and_the_set_is_the_s
         assert t.range_low <= a.value <= t.range_high and abs(a.value - SP[a.setpoint]) <= MAX_MOVE[a.setpoint] + 1e-9
 
 
-
 def test_a_full_move_from_a_set_point_shown_rounded_is_within_the_limit_from_the_set_point_itself():
     """The summary shows four significant digits (a pressure set-point of 2748.125 kPa as
     2748): a full move from what it shows must pass the validator, which measures the move
@@ -68,9 +67,10 @@ def test_a_full_move_from_a_set_point_shown_rounded_is_within_the_limit_from_the
         for a in moves:
             assert not static_reasons(Proposal(diagnosis="unknown", action=a), settings, state, 5.0, true,
                                       {"overrides": False, "trims": False}), (a, true[a.setpoint])
-            # a full move stays within a shown digit and a rounding of the limit
+            # shortening keeps every move a move: none shrinks below the smallest fraction offered
             assert abs(a.value - shown[a.setpoint]) >= (
                 min(abs(f) for f in MOVES) * MAX_MOVE[a.setpoint] - 1e-9)
+
 
 def test_a_set_point_in_its_cooldown_is_not_a_candidate_nor_is_any_procedure():
     recent = [{"time_h": 4.8, "action": {"kind": "setpoint", "setpoint": "reactor_pressure", "value": 2650.0}}]
