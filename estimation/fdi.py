@@ -57,7 +57,7 @@ from estimation import ekf_compiled as C
 from estimation.glr import GlrBank, Signatures, signatures
 from tep_casadi import constants as k
 from tep_casadi import tags
-from tep_casadi.disturbances import STEP_H
+from tep_casadi.disturbances import PULSE_PROCESSES, STEP_H, WALKS
 from tep_casadi.faults import FaultKind, HeldFault, HeldFaults
 
 NU = len(tags.XMV)
@@ -106,6 +106,17 @@ STICKING_BANDS = k.VALVE_STICTION_BAND * np.array([1.0, 0.5, 0.25])
 STICKING_RECENT_SCANS = 20
 STICKING_EVERY = 5
 _STICKY = tuple(t for t in tags.XMV.names if t in k.STICKY_VALVES)
+# The disturbance channels one kernel process drives together: the random-variation
+# processes that one IDV flag scales (tefunc's idvwlk mapping, ``WALKS``), where it scales
+# more than one (IDV 8: stream 4's A and B fractions; IDV 13: both kinetics factors). Their
+# steps and ramps at once are the joint competitors (``GlrBank.joint``); the processes come
+# first in the disturbance signals, in the kernel's order.
+_GROUPS = tuple(g for g in (tuple(p for p, w in enumerate(WALKS) if w.idv == i)
+                            for i in sorted({w.idv for w in WALKS})) if len(g) > 1)
+# The channels whose kernel process ends each pulse by a fall of known shape (processes
+# 10-12: the reactor and condenser heat transfer and the reactor effluent flow), each with
+# the fall's own competitor (``GlrBank.fall``).
+_FALLS = tuple(PULSE_PROCESSES)
 
 
 def _valve_loops() -> dict[int, tuple[int, int]]:
@@ -289,8 +300,10 @@ class ProcessChange:
     by the step), so that the change is not read as an instrument fault later."""
 
     signal: str  # a disturbance signal, or for shape "sticking" the XMV that sticks
-    shape: str  # "step" | "ramp" | "walk" | "sticking"
-    size: float  # the step, the ramp's rate per hour, a walk's spread over the window (the signal's unit), or a sticking valve's dead band (%)
+    shape: str  # "step" | "ramp" | "walk" | "fall" | "sticking"
+    # the step, the ramp's rate per hour, a walk's spread over the window, a pulse's height
+    # that fell (the signal's unit), or a sticking valve's dead band (%)
+    size: float
     onset_scan: int
     isolated_scan: int
 
@@ -451,7 +464,7 @@ def _resumed(config: _Config, s: np.ndarray, P: np.ndarray, step: int, old: _Con
             continue
         spec = E.disturbance_model(c.signal)
         base = tags.DISTURBANCE_SIGNALS[c.signal].base_value
-        step_size = c.size if c.shape == "step" else 0.0
+        step_size = c.size if c.shape == "step" else 0.0  # a pulse that fell is back at its base
         spread = 0.0 if c.shape == "ramp" else abs(c.size)  # a walk: where it went is unknown by its spread
         chan_init[c.signal] = (base + step_size, max(spread, spec.initial_std))
     ekf = _FaultAwareEKF(config)
@@ -568,14 +581,25 @@ class FdiEstimator:
         for i, t in enumerate(_STICKY):
             kinds.append(None), names.append(t), shapes.append("sticking"), who.append(NC + NU + NW + i)
             allowed.append(tags.XMV.index(t) in self._valve_idx)
-        self._kind, self._tag, self._shape = tuple(kinds), tuple(names), tuple(shapes)
         self._n_walk = self._n_linear + NW  # where the sticking valves begin
+        # then each group of channels one kernel process drives, a step and a ramp of all of it
+        self._n_joint = len(kinds)
+        for shape in ("step", "ramp"):
+            for gi, g in enumerate(_GROUPS):
+                kinds.append(None), names.append("+".join(tags.DISTURBANCE_SIGNALS.names[c] for c in g))
+                shapes.append(f"joint {shape}"), who.append(NC + NU + NW + len(_STICKY) + gi), allowed.append(True)
+        # then each pulse channel's fall (its channel's own, as its step and ramp are)
+        self._n_fall = len(kinds)
+        for c in _FALLS:
+            kinds.append(None), names.append(tags.DISTURBANCE_SIGNALS.names[c]), shapes.append("fall")
+            who.append(NC + NU + c), allowed.append(True)
+        self._kind, self._tag, self._shape = tuple(kinds), tuple(names), tuple(shapes)
         self._sticky_idx = np.array([tags.XMV.index(t) for t in _STICKY], dtype=int)
         self._sticking_onsets = np.r_[np.arange(min(STICKING_RECENT_SCANS, self._window)),
                                       np.arange(STICKING_RECENT_SCANS, self._window, STICKING_EVERY)]
         self._kind_code = np.array([3 if k is None else 2 if k.on_valve else 1 for k in kinds])
         self._who = np.array(who)
-        self._n_who = NC + NU + NW + len(_STICKY)
+        self._n_who = NC + NU + NW + len(_STICKY) + len(_GROUPS)
         self._allowed = np.array(allowed)
         self._who_of = {**{(t, False): j for j, t in enumerate(tags.CONTINUOUS)},
                         **{(t, True): NC + j for j, t in enumerate(tags.XMV.names)}}
@@ -823,7 +847,7 @@ class FdiEstimator:
         for i, name in enumerate(ekf.channels):
             allowed_var[tags.DISTURBANCE_SIGNALS.index(name)] = ekf._q_d[i]
         walk_var = np.maximum(_KERNEL_WALK_VAR - allowed_var, 0.0)
-        self._sig = signatures(phi, K, H, S, gamma_u, self._window, process, held, direct, walk_var)
+        self._sig = signatures(phi, K, H, S, gamma_u, self._window, process, held, direct, walk_var, _GROUPS, _FALLS)
         self._bank.replay(self._sig)
         self._since_refresh = 0
 
@@ -869,7 +893,7 @@ class FdiEstimator:
                 # (or where the replay starts, for one isolated now whose onset is older)
                 at = c.onset_scan == scan_no or (scan_no == cp.scan + 1 and c.onset_scan <= cp.scan
                                                  and c.isolated_scan == self.scan)
-                if at and c.shape in ("step", "walk") and c.signal in _ESTIMATED_W:
+                if at and c.shape in ("step", "walk", "fall") and c.signal in _ESTIMATED_W:
                     i = E.NX + config.channels.index(c.signal)
                     ekf.filter.P[i, i] += c.size * c.size
             good, good_step = ekf.filter.x, ekf.step
@@ -957,7 +981,8 @@ class FdiEstimator:
         # every hypothesis at once, in the bank's order (bias, drift, stuck valve, process
         # step, process ramp), then the process walks, masked to the instruments doubted
         # and not held
-        late = NW + len(_STICKY)  # the walks and the sticking valves: tested only on a detection
+        # the walks, the sticking valves and the joint changes: tested only on a detection
+        late = NW + len(_STICKY) + 2 * len(_GROUPS) + len(_FALLS)
         llr = np.concatenate([b.llr for b in bests] + [np.full(late, -np.inf)])
         lag = np.concatenate([b.lag for b in bests] + [np.zeros(late, int)])
         size = np.concatenate([b.size for b in bests] + [np.zeros(late)])
@@ -970,6 +995,7 @@ class FdiEstimator:
             if t in settled:
                 allowed[self._n_walk + i] = False
         score = np.where(allowed, llr, -np.inf)
+        joint_sizes = None
         if score.max() >= self._lambda:
             # something is detected: a channel's random walk and a valve's sticking compete
             # too (only then: they matter only against a hypothesis past the threshold; a
@@ -979,10 +1005,19 @@ class FdiEstimator:
             walk = self._bank.walks(self._sig)
             k0, k1 = self._n_linear, self._n_walk
             llr[k0:k1], lag[k0:k1], size[k0:k1] = walk.llr, walk.lag, walk.size
-            live = allowed[k1:]
+            k2 = self._n_joint
+            live = allowed[k1:k2]
             if live.any():
                 st = self._bank.sticking(self._sig, self._sticky_idx[live], STICKING_BANDS, self._sticking_onsets)
-                llr[k1:][live], lag[k1:][live], size[k1:][live] = st.llr, st.lag, st.size
+                llr[k1:k2][live], lag[k1:k2][live], size[k1:k2][live] = st.llr, st.lag, st.size
+            if _GROUPS:
+                j_step, j_ramp, joint_sizes = self._bank.joint(self._sig)
+                ng = len(_GROUPS)
+                for at, b in ((k2, j_step), (k2 + ng, j_ramp)):
+                    llr[at:at + ng], lag[at:at + ng], size[at:at + ng] = b.llr, b.lag, b.size
+            if _FALLS:
+                fall, k3 = self._bank.fall(self._sig), self._n_fall
+                llr[k3:], lag[k3:], size[k3:] = fall.llr, fall.lag, fall.size
             score = np.where(allowed, llr, -np.inf)
         i = int(np.argmax(score))
         conf = self._leads(score, lag, i, now)
@@ -999,7 +1034,15 @@ class FdiEstimator:
             # in one more nuisance is harmless, leaving out the true channel is not
             known = {x.signal for x in self._changes}
             for j in np.flatnonzero((self._kind_code == 3) & (llr[i] - score < self._margin)):
-                if self._tag[j] not in known or j == i:
+                if self._n_joint <= j < self._n_fall:  # a group at once: each of its channels, with its own fitted size
+                    shape, gi = divmod(int(j) - self._n_joint, len(_GROUPS))
+                    for c, sz in zip(_GROUPS[gi], joint_sizes[shape, gi]):
+                        name = tags.DISTURBANCE_SIGNALS.names[c]
+                        if name not in known:
+                            self._changes += (ProcessChange(name, ("step", "ramp")[shape], float(sz),
+                                                            now - int(lag[j]), now),)
+                            known.add(name)
+                elif self._tag[j] not in known or j == i:
                     self._changes += (ProcessChange(self._tag[j], self._shape[j], float(size[j]), now - int(lag[j]),
                                                     now),)
             self._after_change()

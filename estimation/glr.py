@@ -45,6 +45,7 @@ from functools import lru_cache
 import numpy as np
 
 from estimation.ekf import SCAN_H
+from tep_casadi.disturbances import PULSE_FALL_H, pulse_fall
 
 
 # The intensities a walk is tested at: its largest (the kernel's process less the filter's
@@ -77,6 +78,17 @@ class Signatures:
     walk_var: np.ndarray  # (nw,)
     walk_live: np.ndarray  # (live,) channel indices
     walk_gram: np.ndarray  # (M, M, live)
+    # the channels one kernel process drives together (``signatures``' ``groups``) and, for
+    # each group, the cumulative Gram of its channels' step and ramp signatures lag by lag,
+    # (2, M, k, k): what a step or a ramp of all of them at once, sizes free, needs
+    groups: tuple[np.ndarray, ...]
+    group_gram: tuple[np.ndarray, ...]
+    # the channels that fall in pulses (``signatures``' ``falls``), the fall's path as steps
+    # per scan from its onset (``fall_steps``), and each one's fall signature's cumulative
+    # energy lag by lag, (M, falls)
+    falls: np.ndarray
+    fall_steps: np.ndarray
+    fall_energy: np.ndarray
 
     @property
     def window(self) -> int:
@@ -96,7 +108,8 @@ def _ramp(step: np.ndarray) -> np.ndarray:
 
 def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gamma_u: np.ndarray,
                window: int, process: np.ndarray, held: np.ndarray, direct: np.ndarray,
-               walk_var: np.ndarray | None = None) -> Signatures:
+               walk_var: np.ndarray | None = None, groups: tuple[tuple[int, ...], ...] = (),
+               falls: tuple[int, ...] = ()) -> Signatures:
     """The signatures of the filter (Phi, K, H, S), the scan's input matrix Gamma (n, nu)
     and the process disturbances' directions ``process`` (n, nw).
 
@@ -109,7 +122,10 @@ def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gam
     (m, nw): the readings' own dependence on each disturbance (a held one moves them like
     a set of sensor offsets as well as through the plant; unused for the estimated ones,
     whose effect on the readings is in H). ``walk_var`` (nw,): the variance per scan of
-    each channel's walk beyond the filter's own, for ``GlrBank.walks`` (None: none)."""
+    each channel's walk beyond the filter's own, for ``GlrBank.walks`` (None: none).
+    ``groups``: sets of channels that move together, for ``GlrBank.joint``; ``falls``: the
+    channels whose kernel process ends each pulse by a fall of known shape, for
+    ``GlrBank.fall``."""
     m, nu, nw = H.shape[0], gamma_u.shape[1], process.shape[1]
     # L^-1 once, by a triangular solve; then every whitening is one small product (the
     # factor of a 22 x 22 covariance is well conditioned)
@@ -146,8 +162,31 @@ def signatures(phi: np.ndarray, K: np.ndarray, H: np.ndarray, S: np.ndarray, gam
     diag = np.ascontiguousarray(np.diagonal(gram, axis1=1, axis2=2).T)
     walk_var = np.zeros(nw) if walk_var is None else np.asarray(walk_var, float)
     live = np.flatnonzero(walk_var > 0.0)
+    groups = tuple(np.asarray(g, int) for g in groups)
+    group_gram = tuple(np.cumsum(np.stack([np.einsum("lmi,lmj->lij", x[:, :, g], x[:, :, g]) for x in (d_step, d_ramp)]),
+                                 axis=1) for g in groups)
+    falls = np.asarray(falls, int)
+    steps = fall_steps()
+    fall = np.zeros((window, m, falls.size))
+    for b, delta in enumerate(steps[:window]):  # the path's step at scan b after onset, from lag b on
+        fall[b:] += delta * d_step[: window - b][:, :, falls]
+    fall_energy = np.cumsum((fall * fall).sum(axis=1), axis=0)
     return Signatures(Li, np.ascontiguousarray(linear), np.ascontiguousarray(linear.transpose(1, 0, 2).reshape(m, -1)),
-                      energy, gram * _strictly_lower(window), diag, walk_var, live, _walk_gram(d_step, live))
+                      energy, gram * _strictly_lower(window), diag, walk_var, live, _walk_gram(d_step, live),
+                      groups, group_gram, falls, steps, fall_energy)
+
+
+@lru_cache(maxsize=1)
+def _fall_steps() -> tuple[float, ...]:
+    k = int(np.ceil(PULSE_FALL_H / SCAN_H - 1e-9)) + 1
+    path = pulse_fall((np.arange(k) + 0.5) * SCAN_H) - 1.0  # each scan's mean, from its midpoint
+    return tuple(np.diff(np.r_[0.0, path]))
+
+
+def fall_steps() -> np.ndarray:
+    """A pulse's fall of unit height as the input's steps per scan from the fall's onset
+    (each scan holds the path at its midpoint): they sum to -1."""
+    return np.array(_fall_steps())
 
 
 def _diagonal_sums(p: np.ndarray) -> np.ndarray:
@@ -312,6 +351,59 @@ class GlrBank:
         llr[live] = np.maximum(top, 0.0)
         size[live] = np.sqrt(np.where(top > 0.0, q[np.arange(live.size), best], 0.0) * n)
         return Best(llr, np.full(nw, n - 1), size)
+
+    def joint(self, sig: Signatures) -> tuple[Best, Best, np.ndarray]:
+        """A step and a ramp of every channel of each of ``sig.groups`` at once, sizes free
+        (the channels one kernel process drives together, which no single channel's step or
+        ramp fits, and a transmitter's fault can fit in part): the multivariate GLR,
+        d^T C^-1 d with d the channels' correlations and C their signatures' Gram from the
+        onset (Willsky and Jones, 1976, for a vector of unknown sizes). Returns the best
+        onset of each group's step and ramp (size: the fitted sizes' norm) and the fitted
+        sizes at those onsets, (2, groups, k) padded with zeros to the largest group."""
+        n, m, nu, nw = self.scans, self.m, self.nu, self.nw
+        ng = len(sig.groups)
+        kmax = max((g.size for g in sig.groups), default=0)
+        llr, lag = np.full((2, ng), -np.inf), np.zeros((2, ng), int)
+        sizes = np.zeros((2, ng, kmax))
+        if n == 0:
+            return Best(llr[0], lag[0], np.zeros(ng)), Best(llr[1], lag[1], np.zeros(ng)), sizes
+        w0 = 2 * m + nu
+        for gi, (g, gram) in enumerate(zip(sig.groups, sig.group_gram)):
+            for shape, base in enumerate((w0, w0 + nw)):
+                d = self._d[:n, base + g]  # (n, k)
+                c = gram[shape, :n]
+                # a ridge of 1e-12 of the Gram's trace: two channels whose signatures are
+                # parallel are one direction, not a singular system
+                c = c + np.eye(g.size) * (1e-12 * np.trace(c, axis1=1, axis2=2)[:, None, None] + 1e-300)
+                theta = np.linalg.solve(c, d[:, :, None])[:, :, 0]
+                val = np.einsum("ak,ak->a", d, theta)
+                best = int(np.argmax(val))
+                llr[shape, gi], lag[shape, gi] = val[best], best
+                sizes[shape, gi, : g.size] = theta[best]
+        norm = np.linalg.norm(sizes, axis=2)
+        return Best(llr[0], lag[0], norm[0]), Best(llr[1], lag[1], norm[1]), sizes
+
+    def fall(self, sig: Signatures) -> Best:
+        """Each of ``sig.falls`` ending a pulse from an unknown onset, by an unknown height,
+        along its kernel process's fall (``tep_casadi.disturbances.pulse_fall``: down to 0
+        in 0.1 h): the fall is a sum of steps delta_b from scan b after onset, so its
+        correlation with the innovations from onset l is sum_b delta_b d_(l - b), d the
+        step correlations the bank keeps, and its test is d^2 / C as for a step. A pulse's
+        fall takes 10 scans; a step fits its end and a ramp its middle, and a transmitter's
+        bias can fit it better than either. Size: the height that fell."""
+        n, m, nu = self.scans, self.m, self.nu
+        nf = sig.falls.size
+        if n == 0 or nf == 0:
+            return Best(np.full(nf, -np.inf), np.zeros(nf, int), np.zeros(nf))
+        d = self._d[:n, 2 * m + nu + sig.falls]  # (n, falls): step correlations from each onset
+        corr = np.zeros_like(d)
+        for b, delta in enumerate(sig.fall_steps[:n]):
+            corr[b:] += delta * d[: n - b]
+        energy = np.maximum(sig.fall_energy[:n], 1e-300)
+        llr = corr * corr / energy
+        lag = np.argmax(llr, axis=0)
+        cols = np.arange(nf)
+        return Best(llr[lag, cols], lag, corr[lag, cols] / energy[lag, cols])
 
     def sticking(self, sig: Signatures, valves: np.ndarray, bands: np.ndarray, onsets: np.ndarray) -> Best:
         """Each of ``valves`` sticking from an unknown onset with a dead band of one of

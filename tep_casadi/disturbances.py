@@ -76,6 +76,19 @@ WALKS: tuple[WalkProcess, ...] = (
 )
 _GROUP_SPLINE = tuple(range(0, 9)) + tuple(range(12, 20))  # processes 1-9, 13-20
 _GROUP_PULSE = (9, 10, 11)  # processes 10-12: heat-transfer and flow "unknowns"
+PULSE_PROCESSES = _GROUP_PULSE  # 0-based: these rise and fall in pulses, the others are splines
+# A pulse process (tesub8_ with tefunc's renewal for processes 10-12, ``_renew``) rises from
+# 0 as idv (t / h)^2 over h = hspan r + hzero hours, then, once above 0.1, falls back to 0 in
+# this many hours along the cubic s + sp t - (3 s + 0.2 sp) t^2 / 0.01 + (2 s + 0.1 sp) t^3 / 0.001.
+PULSE_FALL_H = 0.1
+
+
+def pulse_fall(t_h: np.ndarray) -> np.ndarray:
+    """The fraction of a pulse's height s still there t_h hours into its fall (the cubic of
+    ``_renew`` with s = 1; its slope term, sp up to 2 idv / h, moves it by under 2 % of s):
+    1 at the fall's start, 0 from PULSE_FALL_H on."""
+    x = np.clip(np.asarray(t_h, float) / PULSE_FALL_H, 0.0, 1.0)
+    return 1.0 - x * x * (3.0 - 2.0 * x)
 _FIRST_UPDATE_H = 0.1  # teinit: tnext = .1 for every process
 
 

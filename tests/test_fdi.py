@@ -228,6 +228,122 @@ def test_the_sticking_test_is_the_likelihood_of_the_innovations_under_the_valve_
     assert np.array_equal(never.lag, stuck.lag)
 
 
+@pytest.mark.parametrize("scans", [8, 15, 23])  # fewer onsets than the window, as many, more
+def test_a_joint_change_is_the_least_squares_fit_of_its_channels_together(scans):
+    """``GlrBank.joint`` against the regression it stands for: for each onset, the
+    innovations since it, stacked, regressed on the step (or ramp) responses of every
+    channel of the group from that onset at once; twice the log ratio of the fitted
+    Gaussian to N(0, I) is the energy the fit explains, r^T A (A^T A)^-1 A^T r. Maximized
+    over onsets it is what the bank gives, with the fitted sizes at that onset; for one
+    channel it is that channel's own step or ramp test. Innovations made of a step of two
+    channels at once give the joint step more than either channel alone."""
+    rng = np.random.default_rng(23)
+    n, m, nu, nw, window = 18, 6, 2, 4, 15
+    phi, K, H, S, G, process = _random_filter(rng, n, m, nu, nw)
+    groups = ((0, 2), (1,), (1, 2, 3))
+    sig = signatures(phi, K, H, S, G, window, process, np.array([True, False, True, False]), np.zeros((m, nw)),
+                     groups=groups)
+    w0 = 2 * m + nu
+    onset = min(scans, window) // 2  # scans ago
+    size = np.array([4.0, -5.0])
+    eps = rng.normal(size=(scans, m))
+    for t in range(scans):  # t oldest first; the onset is the scan scans - 1 - onset
+        lag = t - (scans - 1 - onset)
+        if lag >= 0:
+            eps[t] += sig.linear[lag, :, w0 + 0] * size[0] + sig.linear[lag, :, w0 + 2] * size[1]
+    bank = GlrBank(m, nu, nw, window)
+    for i in range(scans):
+        bank.step(sig, eps[i], np.zeros(nu))
+    got_step, got_ramp, got_sizes = bank.joint(sig)
+    seen = min(scans, window)
+    r_all = eps[::-1][:seen]  # newest first
+    for shape, got in ((0, got_step), (1, got_ramp)):
+        for gi, g in enumerate(groups):
+            dense = []
+            for a in range(seen):  # onset a scans ago: the scan t <= a ago sees lag a - t
+                r = r_all[: a + 1].reshape(-1)
+                A = np.stack([np.concatenate([sig.linear[a - t, :, w0 + shape * nw + c] for t in range(a + 1)])
+                              for c in g], axis=1)
+                theta = np.linalg.lstsq(A, r, rcond=None)[0]
+                dense.append((float(r @ A @ theta), theta))
+            best = int(np.argmax([d[0] for d in dense]))
+            assert got.llr[gi] == pytest.approx(dense[best][0], rel=1e-8)
+            assert got.lag[gi] == best
+            assert np.allclose(got_sizes[shape, gi, : len(g)], dense[best][1], rtol=1e-6, atol=1e-9)
+    # one channel alone is that channel's own test
+    singles = bank.best(sig)
+    assert got_step.llr[1] == pytest.approx(singles[3].llr[1], rel=1e-9)
+    assert got_ramp.llr[1] == pytest.approx(singles[4].llr[1], rel=1e-9)
+    # the two channels that moved together: the joint fit finds the onset and both sizes,
+    # where either channel alone leaves what the other moved unexplained (the noise-free
+    # signal's energy outside that channel's response, less the noise's share)
+    a = onset
+    cols = [np.concatenate([sig.linear[a - t, :, w0 + c] for t in range(a + 1)]) for c in (0, 2)]
+    assert got_step.lag[0] == onset
+    # within four standard errors of the least-squares fit (its covariance (A^T A)^-1)
+    se = np.sqrt(np.diag(np.linalg.inv(np.stack(cols, axis=1).T @ np.stack(cols, axis=1))))
+    assert np.all(np.abs(got_sizes[0, 0, :2] - size) < 4.0 * se)
+    signal = cols[0] * size[0] + cols[1] * size[1]
+    left = min(signal @ signal - (signal @ c) ** 2 / (c @ c) for c in cols)
+    assert left > 20.0  # the case is one that tells them apart
+    assert got_step.llr[0] - max(singles[3].llr[0], singles[3].llr[2]) > left / 2.0
+
+
+@pytest.mark.parametrize("scans", [6, 15, 23])  # onsets younger than the fall, as many as the window, more
+def test_a_pulses_fall_is_the_fit_of_the_kernels_fall_from_each_onset(scans):
+    """``GlrBank.fall`` against its definition: the kernel's pulse falls to zero along a
+    cubic in 0.1 h (``tep_casadi.disturbances.pulse_fall``); held at each scan's midpoint it
+    is a run of steps of the channel, and the innovations from an onset carry their
+    responses. The dense least-squares fit of that path from each onset, maximized over
+    onsets, is what the bank gives, with the fitted height; innovations made of a fall are
+    fitted by it better than by the channel's step or ramp."""
+    from tep_casadi.disturbances import pulse_fall
+    rng = np.random.default_rng(29)
+    n, m, nu, nw, window = 18, 6, 2, 3, 15
+    phi, K, H, S, G, process = _random_filter(rng, n, m, nu, nw)
+    sig = signatures(phi, K, H, S, G, window, process, np.array([True, False, True]), np.zeros((m, nw)),
+                     falls=(0, 2))
+    w0 = 2 * m + nu
+    # the path's value at each scan from onset, as the plant's held input (each scan's midpoint)
+    path = pulse_fall((np.arange(window) + 0.5) * SCAN_H) - 1.0
+    assert path[0] > -0.01 and np.all(path[10:] == -1.0) and np.all(np.diff(path) <= 0.0)
+    impulse = np.concatenate([sig.linear[:1], np.diff(sig.linear, axis=0)])  # per-scan input responses
+    onset = min(scans, window) - 3  # scans ago: the fall is under way (6) or over (15, 23)
+    height = 20.0  # well above the noise: its onset is then not in doubt
+    eps = rng.normal(size=(scans, m))
+    for t in range(scans):  # the scan t (oldest first) is lag t - (scans - 1 - onset) after onset
+        lag = t - (scans - 1 - onset)
+        if lag >= 0:  # the fall's input at each scan b <= lag, through the response at lag - b
+            eps[t] += height * sum(path[b] * impulse[lag - b, :, w0 + 2] for b in range(lag + 1))
+    bank = GlrBank(m, nu, nw, window)
+    for i in range(scans):
+        bank.step(sig, eps[i], np.zeros(nu))
+    got = bank.fall(sig)
+    seen = min(scans, window)
+    r_all = eps[::-1][:seen]
+    for col, c in enumerate((0, 2)):
+        dense = []
+        for a in range(seen):
+            r = r_all[: a + 1].reshape(-1)
+            # the scan t ago is lag a - t after the onset a scans ago
+            x = np.concatenate([sum(path[b] * impulse[a - t - b, :, w0 + c] for b in range(a - t + 1))
+                                for t in range(a + 1)])
+            dense.append(((r @ x) ** 2 / (x @ x), (r @ x) / (x @ x)))  # the path falls by 1: its size is the height
+        best = int(np.argmax([d[0] for d in dense]))
+        assert got.llr[col] == pytest.approx(dense[best][0], rel=1e-8)
+        assert got.lag[col] == best
+        assert got.size[col] == pytest.approx(dense[best][1], rel=1e-8)
+    if scans < window:
+        return  # a fall 4 scans in is not yet told from a step by this noise
+    # a fall that is over: found at its onset, its height within four standard errors, and
+    # better than the step or the ramp of its channel
+    assert got.lag[1] == onset
+    se = 1.0 / np.sqrt(sig.fall_energy[int(got.lag[1]), 1])
+    assert abs(got.size[1] - height) < 4.0 * se
+    singles = bank.best(sig)
+    assert got.llr[1] > max(singles[3].llr[2], singles[4].llr[2])
+
+
 def _run(faults=(), hours=3.0, seed=1, settings=None, idv=(), sims=None):
     sim = ClosedLoopSimulator(IdvSchedule(tuple(idv)), horizon_h=hours + 0.1, configuration=BASELINE,
                               noise_seed=float(seed), faults=FaultSchedule(tuple(faults)))
