@@ -85,8 +85,9 @@ PULSE_FALL_H = 0.1
 
 def pulse_fall(t_h: np.ndarray) -> np.ndarray:
     """The fraction of a pulse's height s still there t_h hours into its fall (the cubic of
-    ``_renew`` with s = 1; its slope term, sp up to 2 idv / h, moves it by under 2 % of s):
-    1 at the fall's start, 0 from PULSE_FALL_H on."""
+    ``_renew`` with s = 1 and sp = 0; the slope at the top, sp = 2 idv / h after a rise of h
+    hours, adds at most 0.1 sp 4/27, under 0.03 / h of the height): 1 at the fall's start,
+    0 from PULSE_FALL_H on."""
     x = np.clip(np.asarray(t_h, float) / PULSE_FALL_H, 0.0, 1.0)
     return 1.0 - x * x * (3.0 - 2.0 * x)
 _FIRST_UPDATE_H = 0.1  # teinit: tnext = .1 for every process
