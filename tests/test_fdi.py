@@ -518,6 +518,33 @@ def test_a_change_taken_in_from_the_windows_start_leaves_no_instrument_isolated(
     assert not [(t, iso) for t, iso in timeline if iso]
 
 
+def test_two_signals_one_process_drives_together_are_a_change_of_the_process():
+    """IDV 13 drives both kinetics factors, each its own random spline. With the filter's
+    quiet walk at a tenth, every competitor that moved one signal at a time fitted them
+    worse than a drift of the separator temperature transmitter, which was isolated at
+    3.3 h (seeds 2 and 3) and held. The joint competitor (both factors' ramps at once)
+    takes them: both are taken in and no instrument is isolated."""
+    from tep_casadi.disturbances import IdvEvent
+    fdi, timeline, _rec = _run((), hours=4.0, seed=2, settings=FdiSettings(quiet_pace=0.1),
+                               idv=[IdvEvent(13, 1.0, 1.0)])
+    assert not [(t, iso) for t, iso in timeline if iso]
+    taken = {c.signal for c in fdi.process_changes()}
+    assert {"walk_kinetics_factor_1", "walk_kinetics_factor_2"} <= taken
+
+
+def test_the_fall_that_ends_a_pulse_is_a_change_of_the_process():
+    """IDV 20 drives the reactor effluent flow's pulses: a rise over hours, then a fall to
+    zero in 0.1 h. With the filter's quiet walk at a tenth, the fall at 7.6 h fitted a bias
+    of the reactor pressure transmitter better than the flow's step or ramp, and the bias
+    was held from 7.68 h to the end of a 48-h run. The fall's own competitor takes it, and
+    no instrument is isolated."""
+    from tep_casadi.disturbances import IdvEvent
+    fdi, timeline, _rec = _run((), hours=8.0, seed=1, settings=FdiSettings(quiet_pace=0.1),
+                               idv=[IdvEvent(20, 1.0, 1.0)])
+    assert not [(t, iso) for t, iso in timeline if iso]
+    assert any(c.signal == "walk_reactor_effluent_flow" and c.shape == "fall" for c in fdi.process_changes())
+
+
 def test_what_a_hypothesis_has_over_its_best_rival_is_its_energy_less_that_rivals_projection():
     """``signature_separability`` against its definition, hypothesis by hypothesis: the
     energy left after projecting out the rival it names, which is the one of all allowed
