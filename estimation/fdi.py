@@ -160,7 +160,9 @@ class FdiSettings:
       (``estimation.ekf.ESTIMATED_DISTURBANCES``); one found moving walks at its kernel
       process's pace. A filter that lets every disturbance walk at full pace at all times
       absorbs a transmitter's offset into the disturbance beside it within a few scans;
-      the random variation's competitor tests for the faster walk instead."""
+      the random variation's competitor tests for the faster walk instead. The default, a
+      tenth, is the quietest of the paces measured (1, 0.3, 0.1, 0.03) at which no
+      fault-free run isolates anything (docs/estimation.md, "A quieter filter")."""
 
     false_alarm_per_scan: float = 1e-3
     threshold: float | None = None
@@ -172,7 +174,7 @@ class FdiSettings:
     freeze_alpha: float = 1e-9
     tags: tuple[str, ...] | None = None
     valves: tuple[str, ...] | None = None
-    quiet_pace: float = 1.0
+    quiet_pace: float = 0.1
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.quiet_pace) and 0.0 < self.quiet_pace <= 1.0):

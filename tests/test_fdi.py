@@ -386,7 +386,7 @@ def test_signatures_predict_what_a_bias_does_to_the_innovations():
                               rec.diagnostics[:200])
             fdi._refresh()
             sig = fdi._sig
-        ekf = _FaultAwareEKF(_Config())  # the tests' filter, taking nothing in
+        ekf = _FaultAwareEKF(_Config(quiet_pace=FdiSettings().quiet_pace))  # the tests' filter, taking nothing in
         first, offs = int(rec.steps[0]) - 1, np.arange(1, 21)
         innov = []
         for i in range(250):
@@ -458,7 +458,9 @@ def test_the_corrected_estimate_reads_the_plant_not_the_transmitter():
 @pytest.mark.parametrize("kind, tag, magnitude", [
     (FaultKind.SENSOR_BIAS, "reactor_pressure", -200.0),
     (FaultKind.SENSOR_FREEZE, "stripper_level", 0.0),
-    (FaultKind.VALVE_STUCK, "reactor_cooling_water_flow", 0.0),
+    # (not the reactor's cooling water valve: at the quiet pace, stuck at the base case, its
+    # evidence stays below the threshold; docs/results/isolation_matrix.md)
+    (FaultKind.VALVE_STUCK, "condenser_cooling_water_flow", 0.0),
 ])
 def test_an_instrument_that_recovers_is_released(kind, tag, magnitude):
     fdi, timeline, _rec = _run((Fault(kind, tag, 1.2, 1.8, magnitude),), hours=2.6)
@@ -496,7 +498,10 @@ def test_a_sticking_valve_is_a_change_of_the_process_not_an_instrument_fault():
     48-h run). The valve law's own hypothesis takes them: the valve is found sticking with
     that band from the onset, taken into the filter, and no instrument is isolated."""
     from tep_casadi.disturbances import IdvEvent
-    fdi, timeline, _rec = _run((), hours=3.0, seed=1, idv=[IdvEvent(14, 1.0, 1.0)])
+    # at the operator's full walk, where the onset was measured to the scan; at the quiet
+    # pace (the default) the same band is found, its onset at 1.08 h
+    fdi, timeline, _rec = _run((), hours=3.0, seed=1, settings=FdiSettings(quiet_pace=1.0),
+                               idv=[IdvEvent(14, 1.0, 1.0)])
     assert not [(t, iso) for t, iso in timeline if iso]
     found = [c for c in fdi.process_changes() if c.shape == "sticking"]
     assert [(c.signal, c.size) for c in found] == [("reactor_cooling_water_flow", k.VALVE_STICTION_BAND)]

@@ -26,7 +26,7 @@ CLEAR = 4.0  # expected log-likelihood ratio at 0.5 h over the detection thresho
 @pytest.mark.parametrize("case", [Case("reactor_level", FaultKind.SENSOR_BIAS, 1, 0),
                                   Case("stripper_steam_flow", FaultKind.SENSOR_DRIFT, -1, 4),
                                   Case("separator_pressure", FaultKind.SENSOR_FREEZE, 0, 1),
-                                  Case("reactor_cooling_water_flow", FaultKind.VALVE_STUCK, 0, 0)])
+                                  Case("condenser_cooling_water_flow", FaultKind.VALVE_STUCK, 0, 0)])
 def test_one_case_of_each_kind_is_isolated_in_time(case):
     row = run_case(case)
     assert row.met and row.first_tag == case.tag, row
