@@ -8,7 +8,8 @@ continuous XMEAS and a stuck position on each of the 12 XMVs, against no fault a
 against a change of the process itself (a step or a ramp of each of the model's
 disturbance signals, a walk of one faster than the filter lets it move, up to the
 pace of its kernel process: a random variation, or one of the valves the model lets stick
-sticking); and it tests each continuous reading
+sticking; a step or a ramp of every signal one IDV drives at once; the fall that ends a
+pulse of the kernel's pulse processes); and it tests each continuous reading
 for a freeze (a variance test against the model's measurement-noise law: a live
 transmitter carries its noise, a frozen one repeats itself). Every hypothesis keeps its evidence (``evidence``): the
 log-likelihood ratio against no fault at its best onset, the onset and the fitted size.
