@@ -1037,7 +1037,11 @@ class FdiEstimator:
             # in one more nuisance is harmless, leaving out the true channel is not
             known = {x.signal for x in self._changes}
             for j in np.flatnonzero((self._kind_code == 3) & (llr[i] - score < self._margin)):
-                if self._n_joint <= j < self._n_fall:  # a group at once: each of its channels, with its own fitted size
+                if self._n_joint <= j < self._n_fall:
+                    # a group at once: each of its channels not yet taken in, with its own
+                    # fitted size (unlike a single channel's leading step, a group whose
+                    # channels all walk at their processes' pace already adds nothing: its
+                    # next jump is left to those walks)
                     shape, gi = divmod(int(j) - self._n_joint, len(_GROUPS))
                     for c, sz in zip(_GROUPS[gi], joint_sizes[shape, gi]):
                         name = tags.DISTURBANCE_SIGNALS.names[c]
