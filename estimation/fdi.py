@@ -117,7 +117,7 @@ _GROUPS = tuple(g for g in (tuple(p for p, w in enumerate(WALKS) if w.idv == i)
 # The channels whose kernel process ends each pulse by a fall of known shape (processes
 # 10-12: the reactor and condenser heat transfer and the reactor effluent flow), each with
 # the fall's own competitor (``GlrBank.fall``).
-_FALLS = tuple(PULSE_PROCESSES)
+_FALLS = PULSE_PROCESSES
 
 
 def _valve_loops() -> dict[int, tuple[int, int]]:
