@@ -55,7 +55,7 @@ from scipy.stats import chi2
 
 from estimation import ekf as E
 from estimation import ekf_compiled as C
-from estimation.glr import GlrBank, Signatures, signatures
+from estimation.glr import GlrBank, Signatures, kind_separation, signatures
 from tep_casadi import constants as k
 from tep_casadi import tags
 from tep_casadi.disturbances import PULSE_PROCESSES, STEP_H, WALKS
@@ -701,6 +701,17 @@ class FdiEstimator:
         best = np.argmax(explained, axis=2)  # (M, H)
         left = energy - np.take_along_axis(explained, best[:, :, None], axis=2)[:, :, 0]
         return np.maximum(left, 0.0), best
+
+    def kind_separability(self) -> np.ndarray:
+        """What of each transmitter's drift signature no bias of that same transmitter
+        explains, at the drift's onset or any scan after it, lag by lag (window, continuous
+        XMEAS; ``estimation.glr.kind_separation``): a drift of rate r has the expected
+        log-likelihood ratio r^2 times it over that bias, which telling the two kinds apart
+        needs (isolation pools a transmitter's kinds; its label is the better fit)."""
+        if self._sig is None:
+            self._refresh()
+        lin, m = self._sig.linear, NC
+        return np.stack([kind_separation(lin[:, :, m + j], lin[:, :, j])[0] for j in range(m)], axis=1)
 
     def process_changes(self) -> tuple[ProcessChange, ...]:
         """The changes of the process the filter has taken in (each channel estimated

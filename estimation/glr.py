@@ -497,3 +497,28 @@ def _pick(llr: np.ndarray, size: np.ndarray) -> Best:
     lag = np.argmax(llr, axis=0)
     cols = np.arange(llr.shape[1])
     return Best(llr[lag, cols], lag, size[lag, cols])
+
+
+def kind_separation(ramp: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """What of a ramp's whitened signature (M, m) no step of the same input explains, with
+    the step's onset at the ramp's or any scan after it, horizon by horizon: (M,) the
+    ramp's energy over lags 0..L less the best such step's share, max over t0 in 0..L of
+    <ramp[t0..L], step[0..L-t0]>^2 / |step[0..L-t0]|^2, and (M,) that t0. A drift of rate
+    r then has the expected log-likelihood ratio r^2 times it over a bias of the same
+    transmitter: how well its kind is known by then. A step placed a third of the way
+    in fits a ramp seen directly with white noise but for a ninth of its energy (the
+    continuous limit), so a drift's kind needs nine times the evidence its detection does.
+    A step before the ramp's onset is no rival: the readings before it contradict it."""
+    window = ramp.shape[0]
+    prod = ramp.reshape(window, -1) @ step.reshape(window, -1).T  # [l, s] = ramp[l] . step[s]
+    step_energy = np.maximum(np.cumsum(np.sum(step * step, axis=1)), 1e-300)
+    best = np.zeros(window)
+    onset = np.zeros(window, dtype=int)
+    for t0 in range(window):
+        cross = np.cumsum(np.diagonal(prod, offset=-t0))  # horizons L = t0 .. M-1
+        share = cross * cross / step_energy[: window - t0]
+        better = share > best[t0:]
+        best[t0:][better] = share[better]
+        onset[t0:][better] = t0
+    energy = np.cumsum(np.sum(ramp * ramp, axis=1))
+    return np.maximum(energy - best, 0.0), onset

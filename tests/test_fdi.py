@@ -576,6 +576,48 @@ def test_what_a_hypothesis_has_over_its_best_rival_is_its_energy_less_that_rival
         assert fdi._tag[rivals[lag, tags.CONTINUOUS.index(tag)]] == supply
 
 
+def test_a_drifts_kind_separation_is_its_energy_less_the_best_later_step():
+    """``kind_separation`` against its definition, onset by onset and horizon by horizon,
+    on random signatures; and on a ramp seen directly in white noise, its continuous
+    limit: the best step sits a third of the way in and leaves a ninth of the energy."""
+    from estimation.glr import kind_separation
+
+    rng = np.random.default_rng(3)
+    M, m = 30, 4
+    ramp, step = rng.normal(size=(M, m)), rng.normal(size=(M, m))
+    left, onset = kind_separation(ramp, step)
+    for L in range(M):
+        shares = []
+        for t0 in range(L + 1):
+            a, b = ramp[t0:L + 1].ravel(), step[: L + 1 - t0].ravel()
+            shares.append((a @ b) ** 2 / (b @ b))
+        assert left[L] == pytest.approx(np.sum(ramp[: L + 1] ** 2) - max(shares), rel=1e-10, abs=1e-12)
+        assert shares[onset[L]] == pytest.approx(max(shares), rel=1e-12)
+    n = 300
+    direct, unit = ((np.arange(n) + 1) / n)[:, None], np.ones((n, 1))
+    left, onset = kind_separation(direct, unit)
+    assert left[-1] / np.sum(direct ** 2) == pytest.approx(1 / 9, rel=1e-3)
+    assert onset[-1] / n == pytest.approx(1 / 3, abs=2 / n)
+
+
+def test_a_transmitters_kind_separability_is_its_own_drift_over_its_own_bias():
+    """``FdiEstimator.kind_separability`` is ``kind_separation`` of each transmitter's drift
+    against its own bias, from the filter's signatures; at most the drift's energy; and for
+    a transmitter the filter reads directly (the recycle flow, whose drift nothing else
+    explains: docs/results/detectability.md) near the direct reading's ninth."""
+    from estimation.glr import kind_separation
+
+    fdi, _timeline, _rec = _run((), hours=2.0, seed=1)
+    sep = fdi.kind_separability()
+    lin, m = fdi._sig.linear, len(tags.CONTINUOUS)
+    energy = fdi.signature_energy()
+    for j in (0, 5, 11):
+        assert np.allclose(sep[:, j], kind_separation(lin[:, :, m + j], lin[:, :, j])[0], rtol=1e-12)
+    assert np.all(sep <= energy[:, m:m + m] * (1 + 1e-12))
+    j, lag = tags.CONTINUOUS.index("recycle_flow"), 49
+    assert 0.5 / 9 < sep[lag, j] / energy[lag, m + j] < 2 / 9
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"false_alarm_per_scan": -0.1}, "false_alarm_per_scan"),
     ({"false_alarm_per_scan": 1.5}, "false_alarm_per_scan"),

@@ -267,8 +267,9 @@ def matrix(out: Path, workers: int = 2, only: list[Case] | None = None,
     atomic_write(out / "isolation_matrix.md", matrix_table(rows))
     # what the model says of each condition before any fault: the misses' first reason
     idvs = sorted({c.idv for c in todo})
+    margin = (settings or FdiSettings()).margin()
     atomic_write(out / "detectability.md", "\n".join(
-        f"## {'Base case' if idv == 0 else f'IDV {idv}'}\n\n" + detectability_table(*detectability(settings, idv))
+        f"## {'Base case' if idv == 0 else f'IDV {idv}'}\n\n" + detectability_table(*detectability(settings, idv), margin)
         for idv in idvs))
     return rows
 
@@ -416,6 +417,7 @@ class DetectabilityRow:
     bias_rival: str
     drift_1_separable: float
     drift_rival: str
+    drift_05_kind: float
 
 
 def detectability(settings: FdiSettings | None = None, idv: int = 0) -> tuple[float, list[DetectabilityRow]]:
@@ -427,6 +429,7 @@ def detectability(settings: FdiSettings | None = None, idv: int = 0) -> tuple[fl
     fdi.filter_record(rec.steps, rec.y, rec.xmv, sim.plant.gas_due, sim.plant.product_due, rec.diagnostics)
     energy = fdi.signature_energy()
     separable, rivals = fdi.signature_separability()
+    kind = fdi.kind_separability()
     m = len(tags.CONTINUOUS)
     lag = lambda h: int(round(h / SCAN_H)) - 1  # noqa: E731
 
@@ -440,19 +443,36 @@ def detectability(settings: FdiSettings | None = None, idv: int = 0) -> tuple[fl
         rows.append(DetectabilityRow(t, b * energy[lag(0.1), j], b * energy[lag(0.5), j],
                                      b * energy[lag(0.5), m + j], b * energy[lag(1.0), m + j],
                                      b * separable[lag(0.5), j], rival(0.5, j),
-                                     b * separable[lag(1.0), m + j], rival(1.0, m + j)))
+                                     b * separable[lag(1.0), m + j], rival(1.0, m + j),
+                                     b * kind[lag(0.5), j]))
     return fdi.settings.llr_threshold(), rows
 
 
-def detectability_table(threshold: float, rows: list[DetectabilityRow]) -> str:
-    mark = lambda v: f"{v:.1f}" if v >= threshold else f"**{v:.1f}**"  # noqa: E731
-    lines = [f"Expected log-likelihood ratio of a criterion-size fault (bold: below the detection threshold "
-             f"{threshold:.1f}); \"over its best rival\": the part no single other transmitter's fault or "
-             "process change explains, which isolation needs", "",
+def detectability_table(threshold: float, rows: list[DetectabilityRow], margin: float | None = None) -> str:
+    """The table, under a line counting the criterion's cases the model puts out of reach
+    by 0.5 h in expectation: a bias or a drift (each sign) whose expected ratio is below
+    the threshold then, and the drifts whose kind has less than the isolation margin
+    (``margin``, default ``FdiSettings().margin()``) over the same transmitter's bias."""
+    margin = FdiSettings().margin() if margin is None else margin
+    mark = lambda v, at=threshold: f"{v:.1f}" if v >= at else f"**{v:.1f}**"  # noqa: E731
+    below_b = 2 * sum(r.bias_05 < threshold for r in rows)
+    below_d = 2 * sum(r.drift_05 < threshold for r in rows)
+    kind_d = 2 * sum(r.drift_05 >= threshold and r.drift_05_kind < margin for r in rows)
+    n = 4 * len(rows)
+    lines = [f"Of the criterion's {n} cases here, {below_b + below_d} are below the detection threshold at 0.5 h "
+             f"in expectation ({below_b} biases, {below_d} drifts), and of the drifts above it, {kind_d} have less "
+             f"than the isolation margin ({margin:.2f}) over a bias of the same transmitter then "
+             "(their kind is the better fit, not yet known at the isolation odds).", "",
+             f"Expected log-likelihood ratio of a criterion-size fault (bold: below the detection threshold "
+             f"{threshold:.1f}; for the kind, below the isolation margin {margin:.2f}); \"over its best rival\": the "
+             "part no single other transmitter's fault or process change explains, which isolation needs; "
+             "\"over its own bias\": the part no bias of the same transmitter, from the drift's onset or any scan "
+             "after, explains, which its kind needs", "",
              "| tag | bias, 0.1 h | bias, 0.5 h | drift, 0.5 h | drift, 1 h | bias 0.5 h over its best rival | "
-             "that rival | drift 1 h over its best rival | that rival |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "that rival | drift 1 h over its best rival | that rival | drift 0.5 h over its own bias |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {r.tag} | {mark(r.bias_01)} | {mark(r.bias_05)} | {mark(r.drift_05)} | {mark(r.drift_1)} | "
-              f"{mark(r.bias_05_separable)} | {r.bias_rival} | {mark(r.drift_1_separable)} | {r.drift_rival} |"
+              f"{mark(r.bias_05_separable)} | {r.bias_rival} | {mark(r.drift_1_separable)} | {r.drift_rival} | "
+              f"{mark(r.drift_05_kind, margin)} |"
               for r in rows]
     return "\n".join(lines) + "\n"
