@@ -52,11 +52,36 @@ def _fdi_settings(args: argparse.Namespace):
         raise plant_cli.BadInput(str(exc)) from None
 
 
+def _matrix_conditions(text: str | None) -> tuple[int, ...]:
+    """The matrix's conditions from ``--matrix-idv`` (0 the base case, else an IDV channel
+    on from 1 h), or one line naming the entry that is not one."""
+    from scenarios.studies import isolation
+    from tep_casadi import tags
+
+    if text is None:
+        return isolation.CONDITIONS
+    out = []
+    for part in text.split(","):
+        try:
+            idv = int(part)
+        except ValueError:
+            raise plant_cli.BadInput(f"argument --matrix-idv: {part!r} is not 0 or an IDV channel 1..{len(tags.IDV)}") from None
+        if not 0 <= idv <= len(tags.IDV):
+            raise plant_cli.BadInput(f"argument --matrix-idv: {idv} is not 0 or an IDV channel 1..{len(tags.IDV)}")
+        if idv in out:
+            raise plant_cli.BadInput(f"argument --matrix-idv: {idv} given twice")
+        out.append(idv)
+    return tuple(out)
+
+
 def _cmd_detection(args: argparse.Namespace) -> int:
     from scenarios.studies.detection import study as detection_study
     from scenarios.studies import isolation
 
     settings = _fdi_settings(args)
+    conditions = _matrix_conditions(args.matrix_idv)
+    if args.matrix_idv is not None and not args.matrix:
+        raise plant_cli.BadInput("argument --matrix-idv: only with --matrix")
     workers = STUDY_WORKERS if args.workers is None else args.workers
     if workers < 1:
         raise plant_cli.BadInput(f"argument --workers: must be at least 1, not {workers}")
@@ -74,7 +99,7 @@ def _cmd_detection(args: argparse.Namespace) -> int:
         raise plant_cli.BadInput(f"argument --out: cannot create {out}: {exc.strerror}") from None
     if suite is None:
         if args.matrix:
-            rows = isolation.matrix(out, workers, settings=settings)
+            rows = isolation.matrix(out, workers, settings=settings, conditions=conditions)
             print(Path(out, "isolation_matrix.md").read_text(), end="")
             print(f"{len(rows)} injected faults", file=sys.stderr)
         if args.fault_free:
@@ -576,6 +601,9 @@ def build_parser() -> argparse.ArgumentParser:
     det.add_argument("--matrix", action="store_true",
                      help="the isolation matrix instead: every continuous XMEAS biased, drifting (each sign) and "
                           "frozen, every XMV stuck, at the base case and under IDV 1 and IDV 4 (isolation_matrix.md)")
+    det.add_argument("--matrix-idv", default=None, metavar="N,...",
+                     help="with --matrix: the conditions, 0 for the base case or an IDV channel on from 1 h "
+                          "(default 0,1,4)")
     det.add_argument("--fault-free", action="store_true",
                      help="false isolations instead: IDV 1-28 over 48 h and the first suite's episodes, no "
                           "instrument fault (fault_free.md)")

@@ -14,6 +14,8 @@ runs one case of each kind."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from scenarios.studies.isolation import CRITERION_H, Case, cases, detectability, matrix, run_case
@@ -55,3 +57,12 @@ def test_the_isolation_matrix_meets_the_criterion_where_the_model_says_it_can(tm
     assert all(r.isolated_h is None or r.isolated_h > 0 for r in results)  # nothing before its onset
     assert (tmp_path / "isolation_matrix.md").read_text().startswith("Criterion")
     assert CRITERION_H == 0.5
+
+
+def test_the_matrix_takes_any_condition_asked():
+    """``cases(conditions)``: the same faults under each condition asked (``--matrix-idv``),
+    in the order asked; the default is the acceptance's three."""
+    assert [c for c in cases() if c.idv == 0] == [c for c in cases((0,))]
+    mine = cases((8, 0))
+    assert len(mine) == 2 * (22 * 5 + 12) and [c.idv for c in mine[:1] + mine[-1:]] == [8, 0]
+    assert [replace(c, idv=0) for c in mine if c.idv == 8] == cases((0,))

@@ -116,6 +116,9 @@ def _bad_cases(tmp: Path, campaign: Path) -> dict[str, list[str]]:
         "detection --fdi-tags analyzer": ["study", "detection", "--out", out, "--fdi-tags", "product_g"],
         "detection --fdi-valves unknown": ["study", "detection", "--out", out, "--fault-free", "--fdi-valves", "purge"],
         "detection --workers 0": ["study", "detection", "--out", out, "--matrix", "--workers", "0"],
+        "detection --matrix-idv 29": ["study", "detection", "--out", out, "--matrix", "--matrix-idv", "0,29"],
+        "detection --matrix-idv x": ["study", "detection", "--out", out, "--matrix", "--matrix-idv", "x"],
+        "detection --matrix-idv without --matrix": ["study", "detection", "--out", out, "--matrix-idv", "1"],
         "detection --out is a file": ["study", "detection", "--out", str(tmp / "f.txt"), "--matrix"],
     }
 

@@ -129,9 +129,10 @@ class Row:
         return f"held back by the fit or authority test (LLR {self.llr_right:.1f})"
 
 
-def cases() -> list[Case]:
+def cases(conditions: tuple[int, ...] = CONDITIONS) -> list[Case]:
+    """Every case under each condition (0: the base case; an IDV channel on from 1 h)."""
     out = []
-    for idv in CONDITIONS:
+    for idv in conditions:
         for t in tags.CONTINUOUS:
             for kind in (FaultKind.SENSOR_BIAS, FaultKind.SENSOR_DRIFT):
                 out += [Case(t, kind, s, idv) for s in (1, -1)]
@@ -258,8 +259,8 @@ def _one_thread(fn, *args):
 
 
 def matrix(out: Path, workers: int = 2, only: list[Case] | None = None,
-           settings: FdiSettings | None = None) -> list[Row]:
-    todo = only if only is not None else cases()
+           settings: FdiSettings | None = None, conditions: tuple[int, ...] = CONDITIONS) -> list[Row]:
+    todo = only if only is not None else cases(conditions)
     with ProcessPoolExecutor(workers) as pool:
         rows = list(pool.map(_one_thread, [run_case] * len(todo), todo, [1] * len(todo), [settings] * len(todo)))
     out.mkdir(parents=True, exist_ok=True)
