@@ -135,8 +135,11 @@ def mcp_overhead_times(repeats: int = 3) -> dict[str, float]:
 
     server = StdioServerParameters(command=sys.executable, args=[
         "-m", "scenarios.cli", "mcp", "--scenario", EPISODE[0], "--seed", str(EPISODE[1]), "--config", "scripted",
-        "--horizon-h", str(MCP_EPISODE_H)], env={v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
-                                                                   "MKL_NUM_THREADS")})  # one BLAS thread
+        "--horizon-h", str(MCP_EPISODE_H)],
+        # one BLAS thread, and this process's choice of kernels (OPENBLAS_CORETYPE), which the
+        # SDK's default environment would leave out
+        env={**{k: v for k, v in os.environ.items() if k.startswith("OPENBLAS_")},
+             **{v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}})
 
     async def served() -> tuple[float, list[float]]:
         t0 = time.perf_counter()

@@ -102,6 +102,18 @@ def test_an_episode_over_stdio_equals_the_same_policy_in_process(tmp_path):
     assert status["invocation"] == result.invocations and status["tripped"] == result.trip
 
 
+def test_the_served_episode_takes_the_clients_choice_of_blas_kernels(monkeypatch):
+    # OpenBLAS's kernels for one processor family round differently from another's; the SDK's
+    # default environment drops OPENBLAS_CORETYPE, and the served episode's estimate then
+    # differs from the in-process one in its last digits (seen on a machine that sets it)
+    monkeypatch.setenv("OPENBLAS_CORETYPE", "Haswell")
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    monkeypatch.setenv("HOSTNAME", "not-passed-on")
+    env = example.server_for(SCENARIO, SEED, HORIZON_H, "out").env
+    assert env["OPENBLAS_CORETYPE"] == "Haswell" and env["OMP_NUM_THREADS"] == "1"
+    assert "HOSTNAME" not in env  # only what decides the numbers: the rest is the SDK's default
+
+
 def _tool(client: Client, name: str, **arguments):
     return client.call_tool(name, arguments)
 

@@ -13,6 +13,7 @@ supervisor record to a temporary directory, whose path it prints.
 
 import asyncio
 import json
+import os
 import sys
 import tempfile
 from typing import Awaitable, Callable
@@ -57,11 +58,19 @@ async def drive(server: StdioServerParameters, policy=protect_on_alarm) -> dict:
         return status
 
 
+# OpenBLAS picks its kernels from these (OPENBLAS_CORETYPE names a processor family; the
+# thread counts), and each family's kernels round differently. The SDK's default environment
+# leaves them out, so they are passed on: the served episode then computes, digit for digit,
+# what this process would.
+NUMERICS = ("OPENBLAS_", "OMP_", "MKL_")
+
+
 def server_for(scenario: str, seed: int, horizon_h: float, out: str, config: str = "scripted-oracle"
                ) -> StdioServerParameters:
     return StdioServerParameters(command=sys.executable, args=[
         "-m", "scenarios.cli", "mcp", "--scenario", scenario, "--seed", str(seed), "--config", config,
-        "--horizon-h", str(horizon_h), "--out", out])
+        "--horizon-h", str(horizon_h), "--out", out],
+        env={k: v for k, v in os.environ.items() if k.startswith(NUMERICS)})
 
 
 if __name__ == "__main__":
