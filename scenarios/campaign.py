@@ -66,6 +66,14 @@ class FrozenManifest(BaseModel):
     class_a_non_inferiority_margin: float  # allowed drop in class-A in-constraint fraction vs reference
 
 
+class BlasRecord(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    library: str  # threadpoolctl's internal_api: openblas, mkl, blis
+    version: str | None
+    architecture: str | None  # the kernel family in use (OpenBLAS: Haswell, SkylakeX, Zen, ...)
+    threads: int
+
+
 class CampaignManifest(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", protected_namespaces=())
     suite: str
@@ -85,6 +93,29 @@ class CampaignManifest(BaseModel):
     model: dict | None = None
     cache_mode: str | None = None
     replicate: int | None = None
+    # the BLAS the episodes computed with: its kernels are chosen per processor family (or by
+    # OPENBLAS_CORETYPE), and two families round differently, so two runs' bytes compare only
+    # under the same one (None: a campaign from before it was recorded)
+    blas: BlasRecord | None = None
+
+
+def _kernels(b: BlasRecord) -> tuple:
+    return b.library, b.version, b.architecture
+
+
+def _blas_line(b: BlasRecord) -> str:
+    return f"{b.library} {b.version or '?'} {b.architecture or '?'} kernels, {b.threads} threads"
+
+
+def blas_record() -> BlasRecord | None:
+    """The first BLAS numpy's process has loaded, as threadpoolctl reads it."""
+    from threadpoolctl import threadpool_info
+
+    for lib in threadpool_info():
+        if lib.get("user_api") == "blas":
+            return BlasRecord(library=lib.get("internal_api", "unknown"), version=lib.get("version"),
+                              architecture=lib.get("architecture"), threads=int(lib.get("num_threads", 1)))
+    return None
 
 
 def load_frozen(suite_name: str = "tep-asm-benchmark-v1") -> FrozenManifest | None:
@@ -276,7 +307,7 @@ def run_campaign(cfg: Config | str, out: Path, suite_path: Path = BENCHMARK, wor
         created_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"), horizon_h=suite.horizon_h,
         seeds=suite.seeds, class_a_non_inferiority_margin=None if frozen is None else frozen.class_a_non_inferiority_margin,
         **hashes, model=model_record, cache_mode=None if model is None else model.mode,
-        replicate=None if model is None else model.replicate,
+        replicate=None if model is None else model.replicate, blas=blas_record(),
     )
     with ExitStack() as stack:
         lost = NO_LOSS
@@ -441,6 +472,10 @@ def _run_locked(cfg: Config, suite: Suite, manifest: CampaignManifest, out: Path
                                     "a campaign cannot mix them: use another directory")
         if not resume:
             raise CampaignError(f"{out} already holds a campaign; pass --resume to continue it")
+        if old.blas is not None and manifest.blas is not None and _kernels(old.blas) != _kernels(manifest.blas):
+            # not refused: the outcomes stand, but the bytes then match neither run's BLAS alone
+            progress_stream.write(f"{out}: resumed under another BLAS ({_blas_line(manifest.blas)}; "
+                                  f"begun under {_blas_line(old.blas)}): its bytes will match neither\n")
         manifest = old
     elif any(p.name != DirectoryLock.NAME for p in out.iterdir()) and not resume:
         raise CampaignError(f"{out} exists and is not empty; choose a new directory")

@@ -78,6 +78,34 @@ def test_campaign_compare_and_refusals(tmp_path, capsys):
     assert "unknown config" in capsys.readouterr().err and not (tmp_path / "z").exists()
 
 
+def test_the_manifest_records_the_blas_and_a_resume_under_another_says_so(tmp_path):
+    import io
+
+    from threadpoolctl import threadpool_info
+
+    suite = json.loads(mini_suite(tmp_path / "suite.json", horizon_h=1.0).read_text())
+    suite["seeds"], suite["scenarios"] = [1], suite["scenarios"][:1]
+    (tmp_path / "suite.json").write_text(json.dumps(suite))
+    run_campaign("baseline", tmp_path / "b", tmp_path / "suite.json", workers=1, unfrozen=True)
+    blas = json.loads((tmp_path / "b" / "manifest.json").read_text())["blas"]
+    loaded = next(lib for lib in threadpool_info() if lib["user_api"] == "blas")
+    assert (blas["library"], blas["architecture"]) == (loaded["internal_api"], loaded["architecture"])
+    # the same kernels: resumed without a word; others (as another machine's, or another
+    # OPENBLAS_CORETYPE): resumed, with one line saying the bytes will match neither run's
+    quiet = io.StringIO()
+    run_campaign("baseline", tmp_path / "b", tmp_path / "suite.json", resume=True, unfrozen=True,
+                 progress_stream=quiet)
+    assert "BLAS" not in quiet.getvalue()
+    manifest = json.loads((tmp_path / "b" / "manifest.json").read_text())
+    manifest["blas"]["architecture"] = "ElsewhereLake"
+    (tmp_path / "b" / "manifest.json").write_text(json.dumps(manifest))
+    told = io.StringIO()
+    run_campaign("baseline", tmp_path / "b", tmp_path / "suite.json", resume=True, unfrozen=True,
+                 progress_stream=told)
+    line = next(l for l in told.getvalue().splitlines() if "BLAS" in l)
+    assert "ElsewhereLake" in line and str(loaded["architecture"]) in line and "match neither" in line
+
+
 def test_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path):
     # 48 h: each episode lasts long enough (under a second now) for the kill to land mid-campaign
     suite = mini_suite(tmp_path / "suite.json", horizon_h=48.0)
