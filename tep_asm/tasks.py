@@ -55,8 +55,8 @@ from asm.prompt import SystemPrompt, system_prompt
 from asm.protocol import Reply, Request, ShadowStart
 from asm.transcript import ModelTurn, ToolUse, Transcript
 from asm.validator import ValidatorMode
-from scenarios.campaign import (BENCHMARK, BENCHMARK_V2, BENCHMARK_V3, CampaignManifest, git_commit,
-                                package_version, check_frozen, episode_key)
+from scenarios.campaign import (BENCHMARK, BENCHMARK_V2, BENCHMARK_V3, BlasRecord, CampaignManifest, blas_record,
+                                git_commit, package_version, check_frozen, episode_key)
 from scenarios.configs import Config, config as config_named
 from scenarios.episode import EpisodeResult, met
 from scenarios.inspect_log import EPISODE_STORE_KEY, LOG_STORE_KEY, MANIFEST_METADATA_KEY, TRAJECTORY_STORE_KEY
@@ -136,7 +136,14 @@ def manifest_fields(spec: EpisodeSpec) -> dict:
         config=spec.config.label, package_version=package_version(), git_commit=git_commit(),
         created_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"), horizon_h=spec.horizon_h,
         seeds=spec.suite.seeds, class_a_non_inferiority_margin=frozen.class_a_non_inferiority_margin,
-        **prompt.hashes(), model={"inspect": True, "tool_budget": spec.tool_budget}).model_dump(mode="json")
+        **prompt.hashes(), model={"inspect": True, "tool_budget": spec.tool_budget},
+        blas=_one_thread(blas_record())).model_dump(mode="json")
+
+
+def _one_thread(blas: BlasRecord | None) -> BlasRecord | None:
+    # the episodes run in the worker under a one-thread limit (tep_asm.worker): the same
+    # kernels as this process, one thread
+    return None if blas is None else blas.model_copy(update={"threads": 1})
 
 
 def samples(suite: Suite) -> list[Sample]:

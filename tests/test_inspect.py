@@ -250,6 +250,8 @@ def test_the_command_runs_the_registered_task_offline(tmp_path):
     assert [e.scenario for e in campaign.episodes] == ["M1"] and campaign.manifest.unfrozen
     assert campaign.manifest.config == "sonnet5-high@mockllm:model"  # the layer's configuration under the model
     assert campaign.episodes[0].config == campaign.manifest.config
+    # the kernels it computed with, one thread (the worker's limit)
+    assert campaign.manifest.blas is not None and campaign.manifest.blas.threads == 1
 
 
 @pytest.mark.parametrize("args, says", [
