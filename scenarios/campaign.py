@@ -99,7 +99,9 @@ class CampaignManifest(BaseModel):
     blas: BlasRecord | None = None
 
 
-def _kernels(b: BlasRecord) -> tuple:
+def _kernels(b: BlasRecord) -> tuple[str, str | None, str | None]:
+    """What decides the rounding; the thread count does not enter (one campaign's episodes
+    are byte-identical on one worker or two)."""
     return b.library, b.version, b.architecture
 
 

@@ -614,7 +614,7 @@ def test_a_transmitters_kind_separability_is_its_own_drift_over_its_own_bias():
     for j in (0, 5, 11):
         assert np.allclose(sep[:, j], kind_separation(lin[:, :, m + j], lin[:, :, j])[0], rtol=1e-12)
     assert np.all(sep <= energy[:, m:m + m] * (1 + 1e-12))
-    j, lag = tags.CONTINUOUS.index("recycle_flow"), 49
+    j, lag = tags.CONTINUOUS.index("recycle_flow"), int(round(0.5 / SCAN_H)) - 1  # the 0.5 h horizon
     assert 0.5 / 9 < sep[lag, j] / energy[lag, m + j] < 2 / 9
 
 
